@@ -186,6 +186,46 @@ def _geom_local_points(model, g: int) -> np.ndarray:
     return centre + signs * half
 
 
+def _depth_and_geom_ids(r) -> tuple[np.ndarray, np.ndarray]:
+    """Metric depth and per-pixel geom ids (-1: no geom) of the scene last given to ``r``, from ONE render.
+
+    mujoco.Renderer would render twice (its depth mode and its segmentation mode both switch on the segment flags,
+    so both passes draw the same picture); on a CPU rasteriser a pass costs about a third of a round's frame, so
+    the depth buffer is read from the segmentation pass itself. What is reproduced here from Renderer.render
+    (mujoco 3.3.0, the version metaworld 3.1.1 pins): the flags, the reverse-Z to metric conversion, the segid to
+    object mapping and the vertical flip; tests/collect/test_metaworld.py checks it equals the two-pass result.
+    """
+    import mujoco
+
+    scene, model, ctx, rect = r.scene, r.model, r._mjr_context, r._rect
+    h, w = r.height, r.width
+    ids3 = np.empty((h, w, 3), np.uint8)
+    z = np.empty((h, w), np.float32)
+    saved = scene.flags.copy()
+    try:
+        scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
+        scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
+        if r._gl_context:
+            r._gl_context.make_current()
+        mujoco.mjr_render(rect, scene, ctx)
+        mujoco.mjr_readPixels(ids3, z, rect, ctx)
+    finally:
+        np.copyto(scene.flags, saved)
+    # Reverse-Z depth buffer to metres, in float32 constants as glFrustum has them, the division in float64.
+    extent = model.stat.extent
+    near, far = np.float32(model.vis.map.znear * extent), np.float32(model.vis.map.zfar * extent)
+    c = np.float32(-0.5) * (-(far + near) / (far - near)) - np.float32(0.5)
+    dd = np.float32(-0.5) * (-(np.float32(2) * far * near) / (far - near))
+    depth = (dd / (z.astype(np.float64) + c)).astype(np.float32).astype(np.float64)
+    # Colour channels hold segid + 1 (0: background); only geoms are parts (other object types are decorations).
+    segid = ids3[..., 0].astype(np.int64) | (ids3[..., 1].astype(np.int64) << 8) | (ids3[..., 2].astype(np.int64) << 16)
+    lut = np.full(scene.ngeom + 2, -1, np.int32)  # the last entry: ids no geom has (blended edge colours)
+    for g in scene.geoms[:scene.ngeom]:
+        if g.segid != -1 and g.objtype == int(mujoco.mjtObj.mjOBJ_GEOM):
+            lut[g.segid + 1] = g.objid
+    return np.flipud(depth), np.flipud(lut[np.minimum(segid, scene.ngeom + 1)])
+
+
 # ---------------------------------------------------------------------------------------------------- the adapter
 class MetaWorldSim:
     """One MetaWorld env and its renderer in this process."""
@@ -335,17 +375,9 @@ class MetaWorldSim:
         try:
             r.update_scene(d, camera=self._cam_id, scene_option=self._scene_option)
             rgb = r.render()
-            r.enable_depth_rendering()
-            depth = r.render().astype(np.float64)
-            r.disable_depth_rendering()
-            r.enable_segmentation_rendering()
-            seg = r.render()
-            r.disable_segmentation_rendering()
+            depth, geom_ids = _depth_and_geom_ids(r)
         except Exception as e:
             raise RendererError(f"rendering {self.camera} failed: {e}. {RENDERER_HELP}") from e
-        import mujoco
-
-        geom_ids = np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1).astype(np.int32)
         depth[geom_ids < 0] = 0.0  # the sky: no return, as a real depth camera reports it
         # A camera whose up axis points down renders the world upside down (MetaWorld's corner cameras).
         flip = bool(d.cam_xmat[self._cam_id].reshape(3, 3)[2, 1] < 0)

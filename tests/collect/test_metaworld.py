@@ -176,6 +176,27 @@ def test_observation_and_task_info(sim):
     assert sim.task.instruction == INSTRUCTIONS[sim.spec.name]
 
 
+
+def test_one_pass_depth_and_ids_equal_mujocos_two_passes(sim):
+    """The adapter reads depth from its segmentation pass; it must be what Renderer's own depth mode gives."""
+    from rmdata.collect.metaworld import _depth_and_geom_ids
+    import mujoco
+
+    sim.reset(3)
+    r = sim._renderer
+    r.update_scene(sim._data, camera=sim._cam_id, scene_option=sim._scene_option)
+    depth, ids = _depth_and_geom_ids(r)
+    r.enable_depth_rendering()
+    ref_depth = r.render().astype(np.float64)
+    r.disable_depth_rendering()
+    r.enable_segmentation_rendering()
+    seg = r.render()
+    r.disable_segmentation_rendering()
+    ref_ids = np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1)
+    assert np.array_equal(ids, ref_ids)
+    assert np.array_equal(depth, ref_depth)
+    assert (ids >= 0).mean() > 0.5 and len(np.unique(ids)) > 5  # a real picture, not two empty ones
+
 def test_every_part_is_seen_and_non_degenerate(sim):
     for seed in (0, 1):
         scene = sim.scene(sim.reset(seed))
