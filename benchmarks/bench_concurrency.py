@@ -46,6 +46,11 @@ def main() -> int:
         try:
             print(f"{args.task}, openai teacher against the stub (--oracle --latency {args.latency:g}) at {stub.url}; "
                   f"{os.cpu_count()} CPU cores")
+            # Warm-up, not measured: the stub's first oracle answer imports the oracle (~0.5 s), which would
+            # otherwise slow the baseline row alone and flatter every ratio.
+            run_collect(CollectConfig(task=args.task, episodes=1, out=Path(tmp) / "warm-up", teacher="openai",
+                                      teacher_url=stub.url, teacher_model="stub-model", image_size=args.image_size,
+                                      progress=False))
             for n in counts:
                 cfg = CollectConfig(task=args.task, episodes=max(2, args.episodes_per_worker * n),
                                     out=Path(tmp) / f"w{n}", teacher="openai", teacher_url=stub.url,
@@ -61,9 +66,10 @@ def main() -> int:
     base_n = rows[0][0]
     print("window: from all workers ready to the last result (process and simulator start-up excluded, shown apart)")
     # Where a round's time goes, per worker: the teacher's wait (latency plus the stub's and the client's work) and
-    # the rest (simulate, render, scene, prompt, write...), which is CPU work that N workers share the cores for.
+    # the rest (simulate, render, scene, prompt, write...), which is CPU work that N workers share the cores for,
+    # of it the wait for a CPU slot (only with more workers than cores; rmdata.collect.cpu_slots).
     print(f"{'N':>3} {'episodes':>8} {'rounds/ep':>9} {'start-up s':>10} {'window s':>9} {'teacher s/rd':>12} "
-          f"{'other s/rd':>10} {'ep/min':>7} {'ideal':>7} {'speed-up':>8} {'/N':>6}")
+          f"{'other s/rd':>10} {'slot s/rd':>9} {'ep/min':>7} {'ideal':>7} {'speed-up':>8} {'/N':>6}")
     worst = None
     for n, s in rows:
         rate = s.attempted / s.collect_seconds
@@ -75,8 +81,11 @@ def main() -> int:
         worst = ratio if worst is None else min(worst, ratio)
         teacher = s.timings["teacher"] / s.rounds
         other = sum(v for k, v in s.timings.items() if k != "teacher") / s.rounds
+        slot = s.timings.get("cpu_wait", 0.0) / s.rounds
         print(f"{n:>3} {s.attempted:>8} {per_ep:>9.1f} {s.startup_seconds:>10.1f} {s.collect_seconds:>9.1f} "
-              f"{teacher:>12.2f} {other:>10.2f} {60 * rate:>7.1f} {ideal:>7.1f} {speedup:>7.2f}x {ratio:>6.2f}")
+              f"{teacher:>12.2f} {other:>10.2f} {slot:>9.2f} {60 * rate:>7.1f} {ideal:>7.1f} {speedup:>7.2f}x {ratio:>6.2f}")
+    print("CPU slots (one per core when workers > cores): " + ", ".join(f"N={n}: {s.cpu_slots or 'none'}"
+                                                                       for n, s in rows))
     print(f"speed-up / N: worst {worst:.2f} (target >= {TARGET}): {'met' if worst >= TARGET else 'NOT met'}")
     return 0
 

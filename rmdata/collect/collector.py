@@ -16,6 +16,7 @@ from pathlib import Path
 from rmdata import __version__
 from rmdata.action import parse_action
 from rmdata.collect.annotators import Annotator, RoundContext, make_annotator
+from rmdata.collect.cpu_slots import CpuSlot
 from rmdata.collect.simulator import Simulator, can_rewind, encode_image
 from rmdata.collect.tasks import DEFAULT_TASK, get_task
 from rmdata.collect.teachers import Teacher, make_teacher
@@ -24,7 +25,8 @@ from rmdata.errors import ActionParseError, ConfigError, RmdataError, TeacherErr
 from rmdata.prompt import first_prompt, round_prompt
 from rmdata.records import Conversation, Episode, EpisodeMeta, Message, Round
 
-TIMING_KEYS = ("sim", "render", "scene", "prompt", "teacher", "parse", "annotate")
+# cpu_wait: time a parallel worker waited for a CPU slot after the teacher answered (rmdata.collect.cpu_slots)
+TIMING_KEYS = ("sim", "render", "scene", "prompt", "teacher", "cpu_wait", "parse", "annotate")
 
 
 @dataclass
@@ -116,7 +118,8 @@ def _feedback(parse_error: str | None, outcome) -> str | None:
 
 
 def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed: int, max_rounds: int,
-                episode_id: str, image_format: str = "jpeg", main_part: str | None = None) -> Episode:
+                episode_id: str, image_format: str = "jpeg", main_part: str | None = None,
+                cpu_slot: CpuSlot | None = None) -> Episode:
     """Run one episode to success or ``max_rounds`` and return it (kept or not is the caller's choice).
 
     ``main_part`` names the part the task manipulates, for the annotator; a simulator whose state() carries
@@ -127,6 +130,8 @@ def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed:
     from the snapshot taken before the round, and the undone rounds leave the dialogue), success / fail (the person's
     verdict ends the episode, recorded in ``meta.annotator``), skip / quit (``EpisodeDropped`` is raised: nothing of
     this episode is returned). The round budget counts kept rounds only.
+
+    ``cpu_slot`` (parallel workers only): the slot is given up while the teacher is asked, and taken back after.
     """
     t_start = time.perf_counter()
     created = datetime.now(timezone.utc).isoformat(timespec="seconds")
@@ -174,7 +179,10 @@ def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed:
         tm["prompt"] = time.perf_counter() - t
         t = time.perf_counter()
         try:
-            answer = teacher.respond(Conversation(tuple(messages), tuple(images)))
+            with cpu_slot.released() if cpu_slot else contextlib.nullcontext():
+                answer = teacher.respond(Conversation(tuple(messages), tuple(images)))
+                tm["teacher"] = time.perf_counter() - t
+            tm["cpu_wait"] = cpu_slot.last_wait if cpu_slot else 0.0
         except TeacherError as e:
             # The server gave up (retries exhausted): this episode ends as a recorded failure, the run goes on.
             failure = f"round {r + 1}: {e}"
@@ -185,7 +193,6 @@ def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed:
             raise
         except Exception as e:  # a teacher bug must not take earlier episodes down with it
             raise TeacherError(f"teacher {teacher.name!r} failed in round {r + 1}: {e}") from e
-        tm["teacher"] = time.perf_counter() - t
         call = getattr(teacher, "last_call", None)  # remote teachers: attempts, faults, retry wait, tokens
         if isinstance(call, dict):
             tm.update({f"teacher_{k}": float(v) for k, v in call.get("metrics", {}).items()})
@@ -310,8 +317,9 @@ def build_simulator(cfg: CollectConfig) -> Simulator:
 
 
 def run_collect(cfg: CollectConfig, *, sim: Simulator | None = None, teacher: Teacher | None = None,
-                annotator: Annotator | None = None) -> CollectSummary:
+                annotator: Annotator | None = None, cpu_slot: CpuSlot | None = None) -> CollectSummary:
     """Collect ``cfg.episodes`` episodes into ``cfg.out``. The seams can be passed in (tests); else built from cfg.
+    ``cpu_slot``: a parallel worker's share of the cores, handed to run_episode.
 
     With an interactive annotator (the terminal one) no progress bar is drawn (the person's screen is the round),
     an episode the person skips is not counted as attempted, and /quit ends the run after the episodes finished.
@@ -367,7 +375,7 @@ def run_collect(cfg: CollectConfig, *, sim: Simulator | None = None, teacher: Te
                     try:
                         ep = run_episode(sim, teacher, annotator, seed=seed, max_rounds=cfg.max_rounds,
                                          episode_id=episode_id, image_format=cfg.image_format,
-                                         main_part=entry.parts[0])
+                                         main_part=entry.parts[0], cpu_slot=cpu_slot)
                     except dropped as e:  # the person's /skip (next seed, not counted) or /quit
                         if e.command == "quit":
                             break

@@ -42,6 +42,7 @@ from rmdata.collect.collector import (
     CollectConfig, CollectSummary, _progress, _validate_config, build_annotator, build_simulator,
     build_teacher, check_writable, run_collect,
 )
+from rmdata.collect.cpu_slots import CpuSlot, available_cores, free_slot
 from rmdata.collect.tasks import get_task
 from rmdata import errors
 from rmdata.errors import ConfigError, RmdataError
@@ -59,6 +60,7 @@ class ParallelSummary(CollectSummary):
     startup_seconds: float = 0.0  # from the start until every first worker was ready (process + simulator)
     collect_seconds: float = 0.0  # from all workers ready to the last episode's result: the throughput window
     restarts: int = 0  # replacement workers started after a crash
+    cpu_slots: int = 0  # workers doing CPU work at once (rmdata.collect.cpu_slots); 0: no limit (workers <= cores)
     lost_seeds: list[int] = field(default_factory=list)  # seeds whose episode raised, or whose worker died
 
 
@@ -100,8 +102,12 @@ def _rebuild(kind: str, message: str) -> RmdataError:
     return RmdataError(f"{kind}: {message}")
 
 
-def _worker(cfg: CollectConfig, conn, wrap_sim: Callable | None) -> None:
-    """A worker process's main: build the seams once, then one run_collect per seed until told to stop."""
+def _worker(cfg: CollectConfig, conn, wrap_sim: Callable | None, slots: Any = None, held: Any = None) -> None:
+    """A worker process's main: build the seams once, then one run_collect per seed until told to stop.
+
+    ``slots``/``held``: the shared CPU slots and this worker's "I hold one" byte, when there are more workers than
+    cores; an episode runs holding a slot except while it waits for the teacher.
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # already inherited as ignored; kept explicit
     # A closing terminal hangs up the whole process group: the parent ends, and a worker finishes (and writes) the
     # episode in flight, then finds the pipe broken and ends too, rather than dying mid-write.
@@ -119,6 +125,7 @@ def _worker(cfg: CollectConfig, conn, wrap_sim: Callable | None) -> None:
             conn.send(("fatal", f"start-up failed: {type(e).__name__}: {e}", _portable(e)))
             return
         conn.send(("ready", os.getpid()))
+        cpu_slot = CpuSlot(slots, held) if slots is not None else None
         errors_in_row = 0
         while True:
             seed = conn.recv()  # EOFError when the parent is gone: this process ends with it
@@ -126,7 +133,13 @@ def _worker(cfg: CollectConfig, conn, wrap_sim: Callable | None) -> None:
                 return
             one = replace(cfg, episodes=1, seed=seed, workers=1, progress=False)
             try:
-                summary = run_collect(one, sim=sim, teacher=teacher, annotator=annotator)
+                if cpu_slot:
+                    cpu_slot.acquire()
+                try:
+                    summary = run_collect(one, sim=sim, teacher=teacher, annotator=annotator, cpu_slot=cpu_slot)
+                finally:
+                    if cpu_slot:
+                        cpu_slot.release()
             except Exception as e:
                 conn.send(("error", seed, f"{type(e).__name__}: {e}"))
                 errors_in_row += 1
@@ -171,6 +184,7 @@ class _Worker:
     fatal: bool = False  # it said why it stops
     open: bool = True  # its pipe still delivers (EOF seen: only its exit is left to wait for)
     stopping: bool = False  # it was told to stop
+    held: Any = None  # its shared "holds a CPU slot" byte (None: no slots in this run)
 
 
 class _Pool:
@@ -182,16 +196,21 @@ class _Pool:
         self.workers: dict[int, _Worker] = {}
         self.start_errors: list[RmdataError] = []
         self.ever_ready = False
+        cores = available_cores()
+        # More workers than cores: one CPU slot per core (why: rmdata.collect.cpu_slots). Fewer: no slot ever waits.
+        self.n_slots = cores if cfg.workers > cores else 0
+        self.slots = self.ctx.Semaphore(cores) if self.n_slots else None
 
     def start(self) -> _Worker:
         wid = len(self.workers)
         parent_end, child_end = self.ctx.Pipe(duplex=True)
-        proc = self.ctx.Process(target=_worker, args=(self.cfg, child_end, self.wrap_sim),
+        held = self.ctx.RawValue("b", 0) if self.slots is not None else None
+        proc = self.ctx.Process(target=_worker, args=(self.cfg, child_end, self.wrap_sim, self.slots, held),
                                 name=f"rmdata-worker-{wid}")  # not daemonic: a simulator may start children
         with _sigint_ignored():  # inherited across fork+exec: the child never sees Ctrl-C, not even while it imports
             proc.start()
         child_end.close()  # the parent's copy; otherwise a dead child's pipe would never report EOF
-        self.workers[wid] = w = _Worker(wid, proc, parent_end)
+        self.workers[wid] = w = _Worker(wid, proc, parent_end, held=held)
         return w
 
     def alive(self) -> list[_Worker]:
@@ -211,6 +230,8 @@ class _Pool:
         w.proc.join()
         w.open = False
         w.conn.close()
+        if w.held is not None:
+            free_slot(self.slots, w.held)  # killed inside an episode: its slot would be gone for good
         code = w.proc.exitcode
         if w.fatal or (w.stopping and code == 0):
             return None
@@ -273,7 +294,8 @@ def run_parallel(cfg: CollectConfig, *, wrap_sim: Callable | None = None) -> Par
     seeds, skipped = plan_seeds(cfg.seed, cfg.episodes, done)
     summary = ParallelSummary(task=entry.name, skipped_seeds=skipped, workers=min(cfg.workers, len(seeds)))
     pending = deque(seeds)
-    pool = _Pool(cfg, wrap_sim)
+    pool = _Pool(replace(cfg, workers=summary.workers), wrap_sim)
+    summary.cpu_slots = pool.n_slots
     t0 = time.perf_counter()
     t_ready = t_last = None
     interrupted = False

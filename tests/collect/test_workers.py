@@ -184,6 +184,22 @@ def test_an_episode_that_raises_and_a_killed_worker_are_reported_not_fatal(tmp_p
     assert len(report.ignored_partials) <= 1  # at most the killed worker's reservation, which readers ignore
 
 
+
+@pytest.mark.sim
+def test_more_workers_than_cores_share_cpu_slots_and_a_killed_holder_gives_its_back(tmp_path, monkeypatch):
+    import rmdata.collect.workers as workers
+
+    monkeypatch.setattr(workers, "available_cores", lambda: 1)  # the parent decides: one slot for two workers
+    out = tmp_path / "ds"
+    # Seed 2 kills its worker inside the episode, holding the only slot. A leaked slot would make every later
+    # acquire wait SLOT_WAIT_S (10 s) before going on without one.
+    s = run_parallel(config(out, episodes=6, workers=2), wrap_sim=Faults(kill_on=(2,), slow_on=(3, 4)))
+    assert s.cpu_slots == 1 and s.lost_seeds == [2] and s.attempted == s.kept == 5
+    waits = [rd.timings["cpu_wait"] for ep in by_seed(out).values() for rd in ep.rounds]
+    assert waits and max(waits) < 5.0, waits
+    assert validate_path(out).valid == 5
+    assert run_parallel(config(tmp_path / "few", episodes=2, workers=1)).cpu_slots == 0  # no more workers than cores
+
 @pytest.mark.sim
 def test_ctrl_c_stops_the_workers_and_leaves_only_whole_episodes(tmp_path, oracle_stub):
     out = tmp_path / "ds"
