@@ -3,7 +3,9 @@
 A stub OpenAI-compatible server (answers as the oracle, after ``--latency`` seconds per reply) runs as its own
 process on 127.0.0.1; ``run_collect`` collects 2·N episodes (at least 2) of a MetaWorld task with N workers. The
 teacher's wait dominates each round, so N workers should come close to N times the serial rate: the figure printed
-is the speed-up over N=1 and its ratio to N (target >= 0.9).
+is the speed-up over N=1 and its ratio to N (target >= 0.9). A stub with a fixed latency answers the workers in
+lock-step, the hardest case for a machine with fewer cores than workers: that is what CPU slots are for
+(rmdata.collect.cpu_slots; their wait is the "slot s/rd" column). ``--task stack_cube`` runs the ManiSkill default.
 
 Measured window: from the moment every worker is ready (run_parallel's barrier: no seed is handed out before each
 worker has started its process and built its simulator) to the last episode's result. Start-up is excluded from

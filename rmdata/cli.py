@@ -149,7 +149,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--image-format", choices=("jpeg", "png"), default=d.image_format, help="stored frame format")
     c.add_argument("--workers", type=int, default=d.workers,
                    help="episodes collected at once, each in its own process (default %(default)s); with a remote "
-                        "teacher its latency overlaps across them")
+                        "teacher its latency overlaps across them; more workers than cores take turns at the CPU "
+                        "work, one per core, while the others wait for their replies")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
     c.set_defaults(func=_collect)
 
