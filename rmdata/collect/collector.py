@@ -427,7 +427,8 @@ def format_summary(s: CollectSummary) -> str:
     if s.skipped_seeds:
         lines.append(f"resumed: seeds {s.skipped_seeds[0]}..{s.skipped_seeds[-1]} were already in the dataset")
     if s.rounds:
-        per = {k: v / s.rounds for k, v in s.timings.items() if k != "reset"}
+        # cpu_wait is only ever spent by parallel workers with more workers than cores: not shown when it is nil.
+        per = {k: v / s.rounds for k, v in s.timings.items() if k != "reset" and (k != "cpu_wait" or v > 0)}
         lines.append(f"rounds: {s.rounds} ({s.rounds / max(1, s.attempted):.1f} per episode); seconds per round: "
                      + ", ".join(f"{k} {v:.3f}" for k, v in per.items()))
     for err in s.errors:

@@ -204,3 +204,13 @@ def test_replay_annotator_feeds_hints_per_round_and_per_seed(tmp_path: Path):
         make_annotator("replay", hints=bad)
     with pytest.raises(ConfigError, match="needs a hints file"):
         make_annotator("replay")
+
+
+def test_the_summary_shows_the_cpu_slot_wait_only_when_there_was_one():
+    from rmdata.collect.collector import CollectSummary, format_summary
+
+    s = CollectSummary(task="t", attempted=1, kept=1, rounds=2)
+    s.timings.update(sim=0.2, teacher=4.0)
+    assert "teacher 2.000" in format_summary(s) and "cpu_wait" not in format_summary(s)
+    s.timings["cpu_wait"] = 0.1
+    assert "cpu_wait 0.050" in format_summary(s)
