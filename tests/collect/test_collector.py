@@ -8,7 +8,7 @@ import pytest
 
 import rmdata
 from rmdata.collect.annotators import NoAnnotator
-from rmdata.collect.collector import CollectConfig, run_collect, run_episode
+from rmdata.collect.collector import CollectConfig, CollectSummary, format_summary, run_collect, run_episode
 from rmdata.collect.fake import FakeStackSim
 from rmdata.collect.oracle import ScriptedTeacher
 from rmdata.errors import ConfigError
@@ -207,8 +207,6 @@ def test_replay_annotator_feeds_hints_per_round_and_per_seed(tmp_path: Path):
 
 
 def test_the_summary_shows_the_cpu_slot_wait_only_when_there_was_one():
-    from rmdata.collect.collector import CollectSummary, format_summary
-
     s = CollectSummary(task="t", attempted=1, kept=1, rounds=2)
     s.timings.update(sim=0.2, teacher=4.0)
     assert "teacher 2.000" in format_summary(s) and "cpu_wait" not in format_summary(s)
