@@ -226,14 +226,18 @@ def test_exact_boxes_agree_with_the_camera(sim):
 
 @pytest.mark.sim
 def test_the_part_under_the_gripper_keeps_its_place_in_the_scene_table(sim):
-    # Lowered onto a part, the gripper hides some of it; the table must not drift by centimetres (an oracle would
-    # think it is no longer above the part). Hidden or cut off by the arm, the part's exact box stands in.
-    if "drawer" in sim.task.name:
-        pytest.skip("no top-down grasp")
+    # Lowered onto a part (or, in the drawer tasks, moved onto the handle from the front), the gripper hides some of
+    # it; the table must not drift by centimetres (an oracle would think it is no longer at the part). Hidden or cut
+    # off by the arm, the part's exact box stands in.
     scene = sim.scene(sim.reset(5))
-    name = sim.state()["main_part"]
-    for goal in pick(scene, name)[0][:2]:  # above it, then down to grasp height
+    if "drawer" in sim.task.name:
+        name, goals = "drawer handle", drawer_recipe(scene, opening=sim.task.name == "open_drawer")[:2]
+    else:
+        name = sim.state()["main_part"]
+        goals = pick(scene, name)[0][:2]  # above it, then down to grasp height
+    for goal in goals:
         sim.execute(goal)
+    assert np.linalg.norm(sim.gripper_pose().position - goals[-1].position) < 0.02  # really at the part
     seen = sim.scene(sim.observe()).part(name)
     assert np.linalg.norm(seen.center[:2] - sim.state()[name]["position"][:2]) < 0.015, seen
 
