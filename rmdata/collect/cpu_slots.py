@@ -72,8 +72,7 @@ class CpuSlot:
 
 def free_slot(semaphore: Any, held: Any) -> bool:
     """The parent's clean-up for a worker that is gone: give back the slot it held, if it held one."""
-    if held.value:
-        held.value = 0
-        semaphore.release()
-        return True
-    return False
+    slot = CpuSlot(semaphore, held)
+    was_held = slot.held
+    slot.release()
+    return was_held
