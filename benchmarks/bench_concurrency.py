@@ -35,9 +35,9 @@ def main() -> int:
     ap.add_argument("--image-size", type=int, default=256)
     args = ap.parse_args()
 
-    from rmdata.collect.collector import CollectConfig, run_collect
-    from rmdata.collect.stub_server import launch
-    from rmdata.collect.workers import run_parallel
+    from rmdata.collect.collector import run_collect, run_parallel
+    from rmdata.collect.config import CollectConfig
+    from rmdata.testing.stub_server import launch
 
     for name in ("HTTP_PROXY", "HTTPS_PROXY", "ALL_PROXY", "http_proxy", "https_proxy", "all_proxy"):
         os.environ.pop(name, None)  # the workers inherit the environment; a proxy would route 127.0.0.1 away
@@ -85,7 +85,8 @@ def main() -> int:
         other = sum(v for k, v in s.timings.items() if k != "teacher") / s.rounds
         slot = s.timings.get("cpu_wait", 0.0) / s.rounds
         print(f"{n:>3} {s.attempted:>8} {per_ep:>9.1f} {s.startup_seconds:>10.1f} {s.collect_seconds:>9.1f} "
-              f"{teacher:>12.2f} {other:>10.2f} {slot:>9.2f} {60 * rate:>7.1f} {ideal:>7.1f} {speedup:>7.2f}x {ratio:>6.2f}")
+              f"{teacher:>12.2f} {other:>10.2f} {slot:>9.2f} {60 * rate:>7.1f} {ideal:>7.1f} "
+              f"{speedup:>7.2f}x {ratio:>6.2f}")
     print("CPU slots (one per core when workers > cores): " + ", ".join(f"N={n}: {s.cpu_slots or 'none'}"
                                                                        for n, s in rows))
     print(f"speed-up / N: worst {worst:.2f} (target >= {TARGET}): {'met' if worst >= TARGET else 'NOT met'}")

@@ -25,11 +25,11 @@ def main() -> None:
     ap.add_argument("--quiet", action="store_true", help="only the totals, no per-round rows")
     args = ap.parse_args()
 
-    from rmdata.collect.annotators import ScriptedAnnotator
-    from rmdata.collect.collector import run_episode
-    from rmdata.collect.oracle import ScriptedTeacher
-    from rmdata.collect.tasks import get_task
+    from rmdata.collect.annotators.scripted import ScriptedAnnotator
+    from rmdata.collect.episode import run_episode
+    from rmdata.collect.teachers.oracle import ScriptedTeacher
     from rmdata.format import store
+    from rmdata.sim.tasks import get_task
 
     entry = get_task(args.task)
     sim = entry.make(image_size=args.image_size)

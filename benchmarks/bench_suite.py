@@ -13,7 +13,6 @@ import argparse
 import time
 from dataclasses import dataclass
 
-
 LABEL = 30  # width of the row labels
 
 
@@ -26,10 +25,10 @@ class Cell:
 
 
 def run_cell(task: str, view: str | None, noise: float, episodes: int, max_rounds: int) -> Cell:
-    from rmdata.collect.annotators import ScriptedAnnotator
-    from rmdata.collect.collector import run_episode
-    from rmdata.collect.oracle import ScriptedTeacher
-    from rmdata.collect.tasks import get_task
+    from rmdata.collect.annotators.scripted import ScriptedAnnotator
+    from rmdata.collect.episode import run_episode
+    from rmdata.collect.teachers.oracle import ScriptedTeacher
+    from rmdata.sim.tasks import get_task
 
     entry = get_task(task)
     sim = entry.make(view=view)
@@ -55,7 +54,8 @@ def print_table(title: str, columns: list[str], rows: dict[str, dict[str, Cell]]
     print(f"{'':{LABEL}}" + "".join(f"{c:>{width + 2}}" for c in columns) + f"{'Average':>{width + 2}}")
     for teacher, cells in rows.items():
         rates = [100.0 * cells[c].kept / cells[c].episodes for c in columns]
-        print(f"{teacher:{LABEL}}" + "".join(f"{r:>{width + 2}.1f}" for r in rates) + f"{sum(rates) / len(rates):>{width + 2}.1f}")
+        print(f"{teacher:{LABEL}}" + "".join(f"{r:>{width + 2}.1f}" for r in rates)
+              + f"{sum(rates) / len(rates):>{width + 2}.1f}")
     for teacher, cells in rows.items():
         print(f"{'  rounds/ep, ' + teacher:{LABEL}}" + "".join(
             f"{cells[c].rounds / cells[c].episodes:>{width + 2}.1f}" for c in columns))
@@ -71,7 +71,7 @@ def main() -> None:
     ap.add_argument("--tasks", default="", help="comma-separated subset (default: all)")
     args = ap.parse_args()
 
-    from rmdata.collect.tasks import TASKS
+    from rmdata.sim.tasks import TASKS
 
     chosen = [t for t in args.tasks.split(",") if t] or list(TASKS)
     teachers = {"oracle": 0.0, f"oracle+noise{args.noise:g}": args.noise}

@@ -1,13 +1,17 @@
-"""rmdata: produce, store and serve the multi-round reasoning-manipulation dialogues behind ReasonManip."""
+"""rmdata: produce, store and serve the multi-round reasoning-manipulation dialogues behind ReasonManip.
+
+The package root is the public facade: it re-exports the names users import (``rmdata.parse_action``,
+``rmdata.iter_episodes``...). The code map is in the README; each package's ``__init__`` says what it holds and
+what it may import. Nothing inside rmdata imports this root.
+"""
 
 from __future__ import annotations
-
-__version__ = "0.1.0"
 
 from rmdata.action import parse_action
 from rmdata.axes import part_from_points, rotation_from_axes
 from rmdata.dialogue import fold_hints
 from rmdata.errors import ActionParseError, EpisodeFormatError, RmdataError
+from rmdata.version import __version__
 
 __all__ = [
     "RmdataError", "ActionParseError", "EpisodeFormatError", "parse_action", "rotation_from_axes",

@@ -158,7 +158,8 @@ def parse_action(text: str) -> GoalPose:
     matches = list(_ACTION_RE.finditer(text))
     # The prompt asks for upper-case ACTION; a prose line such as "Action: close next" (not upper case, no list)
     # is not an answer and must not shadow the real one before it.
-    listed = [m for m in matches if "ACTION" in m.group(0) or _WRAPPER_OR_LIST_RE.match(text, _skip_lead(text, m.end()))]
+    listed = [m for m in matches
+              if "ACTION" in m.group(0) or _WRAPPER_OR_LIST_RE.match(text, _skip_lead(text, m.end()))]
     matches = listed or matches
     if not matches:
         raise ActionParseError(f"no line starting with 'ACTION:' was found. {FORMAT_HINT}")
@@ -177,7 +178,8 @@ def parse_action(text: str) -> GoalPose:
     off = abs(math.degrees(math.acos(max(-1.0, min(1.0, cos)))) - 90.0)
     if off > ORTHO_TOLERANCE_DEG:
         raise ActionParseError(
-            f"the gripper longitudinal and binormal axes must be perpendicular; they are {90.0 + off if cos < 0 else 90.0 - off:.1f}° "
+            f"the gripper longitudinal and binormal axes must be perpendicular; they are "
+            f"{90.0 + off if cos < 0 else 90.0 - off:.1f}° "
             f"apart (dot product {cos:.3f}).")
     # Always project (a no-op for exactly perpendicular axes), so that the result is orthogonal to rounding even
     # when the input was off by less than what is worth recording.

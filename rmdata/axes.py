@@ -186,9 +186,9 @@ def quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
 
 def matrix_to_euler_xyz(R: np.ndarray) -> np.ndarray:
     """Intrinsic XYZ Euler angles (radians; R = Rx·Ry·Rz), the form ManiSkill3's ``pd_ee_pose`` controller takes."""
-    from scipy.spatial.transform import Rotation
-
     import warnings
+
+    from scipy.spatial.transform import Rotation
 
     with warnings.catch_warnings():
         # At gimbal lock scipy still returns angles that compose to R (it fixes the third at zero); only the

@@ -9,15 +9,17 @@ import argparse
 import sys
 from pathlib import Path
 
-from rmdata import __version__
 from rmdata.errors import RmdataError
+from rmdata.version import __version__
 
 EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
 
 
 def _collect(args: argparse.Namespace) -> int:
-    from rmdata.collect.collector import CollectConfig, format_summary, run_collect
-    from rmdata.collect.teacher_openai import parse_teacher_options
+    from rmdata.collect.collector import run_collect
+    from rmdata.collect.config import CollectConfig
+    from rmdata.collect.summary import format_summary
+    from rmdata.collect.teachers.openai import parse_teacher_options
 
     cfg = CollectConfig(task=args.task, episodes=args.episodes, out=Path(args.out), teacher=args.teacher,
                         teacher_url=args.teacher_url, teacher_model=args.teacher_model,
@@ -77,10 +79,10 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _tasks(args: argparse.Namespace) -> int:
-    from rmdata.collect.tasks import TASKS
-
     from rich.console import Console
     from rich.table import Table
+
+    from rmdata.sim.tasks import TASKS
 
     table = Table(title="rmdata tasks", show_lines=False)
     for col in ("task", "simulator", "instruction", "parts", "views", "variants"):
@@ -92,14 +94,14 @@ def _tasks(args: argparse.Namespace) -> int:
 
 
 def _doctor(args: argparse.Namespace) -> int:
-    from rmdata.collect.doctor import check_renderer
+    from rmdata.sim.doctor import check_renderer
 
     print(check_renderer())
     return EXIT_OK
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from rmdata.collect.collector import CollectConfig
+    from rmdata.collect.config import CollectConfig
 
     d = CollectConfig()
     p = argparse.ArgumentParser(prog="rmdata", description=(
@@ -136,7 +138,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="replay: hints per round, a .txt (one per line, blank = none) or .json (list, or "
                         "{\"default\": [...], \"by_seed\": {\"3\": [...]}})")
     c.add_argument("--seed", type=int, default=d.seed, help="first reset seed; episode i uses seed+i (default 0)")
-    c.add_argument("--max-rounds", type=int, default=d.max_rounds, help="round budget per episode (default %(default)s)")
+    c.add_argument("--max-rounds", type=int, default=d.max_rounds,
+                   help="round budget per episode (default %(default)s)")
     c.add_argument("--keep-failed", action="store_true", help="keep failed episodes too, under OUT/failed/")
     c.add_argument("--teacher-noise", type=float, default=d.teacher_noise,
                    help="probability per round that the scripted teacher errs (too low, off in y, wrong axis)")

@@ -7,7 +7,7 @@ The unfolded dialogue is kept beside it.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 from rmdata.errors import RmdataError
 from rmdata.records import Message

@@ -4,7 +4,8 @@ Scene-information format (stable; ``parse_scene_text`` reads it back, and the sc
 per entry, numbers in metres rounded to 3 decimals (millimetres), axes to 3 decimals:
 
     gripper: position [x, y, z]; longitudinal axis [..]; binormal axis [..]; state open|closed
-    <part name>: center [x, y, z]; size (l, w, h) [l, w, h]; longitudinal axis [..]; normal axis [..]; binormal axis [..]
+    <part name>: center [x, y, z]; size (l, w, h) [l, w, h]; longitudinal axis [..]; normal axis [..];
+        binormal axis [..]
 
 Part names are lower-case words ("red cube"); the coordinates are the task's world frame (+x forward, +y left, +z up).
 """

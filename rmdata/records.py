@@ -35,7 +35,8 @@ class Part:
     normal: np.ndarray
     binormal: np.ndarray
     n_points: int = 0
-    source: str = "points"  # "points" (segmented depth cloud, PCA) or "mesh" (exact collision mesh, PCA of its vertices)
+    # "points" (segmented depth cloud, PCA) or "mesh" (exact collision mesh, PCA of its vertices)
+    source: str = "points"
 
     def __post_init__(self) -> None:
         for f in ("center", "size", "longitudinal", "normal", "binormal"):
@@ -54,7 +55,7 @@ class Part:
         }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Part":
+    def from_dict(cls, d: dict) -> Part:
         return cls(
             name=str(d["name"]), center=d["center"], size=d["size"], longitudinal=d["longitudinal"],
             normal=d["normal"], binormal=d["binormal"], n_points=int(d.get("n_points", 0)),
@@ -86,7 +87,7 @@ class GripperPose:
         }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "GripperPose":
+    def from_dict(cls, d: dict) -> GripperPose:
         return cls(d["position"], d["longitudinal"], d["binormal"], bool(d["closed"]), float(d.get("opening", 0.0)))
 
 
@@ -107,7 +108,7 @@ class SceneInfo:
         return {"parts": [p.to_dict() for p in self.parts], "gripper": self.gripper.to_dict()}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "SceneInfo":
+    def from_dict(cls, d: dict) -> SceneInfo:
         return cls(tuple(Part.from_dict(p) for p in d["parts"]), GripperPose.from_dict(d["gripper"]))
 
 
@@ -142,7 +143,7 @@ class GoalPose:
         }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "GoalPose":
+    def from_dict(cls, d: dict) -> GoalPose:
         return cls(d["position"], d["longitudinal"], d["binormal"], int(d["gripper"]), tuple(d.get("corrections", ())))
 
 
@@ -170,7 +171,7 @@ class Outcome:
         }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Outcome":
+    def from_dict(cls, d: dict) -> Outcome:
         return cls(str(d["status"]), float(d["position_error"]), float(d["angle_error_deg"]), int(d["steps"]),
                    bool(d["gripper_closed"]), bool(d["success"]), str(d.get("message", "")))
 
@@ -227,7 +228,7 @@ class Message:
         return {"role": self.role, "text": self.text, "hint": self.hint}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Message":
+    def from_dict(cls, d: dict) -> Message:
         hint = d.get("hint")
         return cls(str(d["role"]), str(d["text"]), None if hint is None else str(hint))
 
@@ -271,7 +272,7 @@ class EpisodeMeta:
         }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "EpisodeMeta":
+    def from_dict(cls, d: dict) -> EpisodeMeta:
         return cls(
             episode_id=str(d["episode_id"]), task=str(d["task"]), instruction=str(d["instruction"]),
             env_id=str(d["env_id"]), env_version=str(d["env_version"]), seed=int(d["seed"]),
@@ -284,7 +285,8 @@ class EpisodeMeta:
 
 @dataclass(frozen=True)
 class Episode:
-    """A whole episode: metadata, rounds, the dialogue as collected (``dialogue``) and with hints folded (``folded``)."""
+    """A whole episode: metadata, rounds, the dialogue as collected (``dialogue``)
+    and with hints folded (``folded``)."""
 
     meta: EpisodeMeta
     rounds: tuple[Round, ...]

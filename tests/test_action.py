@@ -35,8 +35,10 @@ LONG_REASONING = (
 
 GOOD = [
     ("list on next line", "ACTION:\nnp.array([0.12, -0.05, 0.2, 0, 0, -1, 0, 1, 0, 0])", A),
-    ("list on next line in a fence", "**ACTION:**\n```python\nnp.array([0.12, -0.05, 0.2, 0, 0, -1, 0, 1, 0, 0])\n```", A),
-    ("prose Action line after the real one", "ACTION: np.array([0.12, -0.05, 0.2, 0, 0, -1, 0, 1, 0, 0])\nAction: close next", A),
+    ("list on next line in a fence", "**ACTION:**\n```python\nnp.array([0.12, -0.05, 0.2, 0, 0, -1, 0, 1, 0, 0])"
+                                     "\n```", A),
+    ("prose Action line after the real one", "ACTION: np.array([0.12, -0.05, 0.2, 0, 0, -1, 0, 1, 0, 0])"
+                                             "\nAction: close next", A),
     ("np.array", "ACTION: np.array([0.12, -0.05, 0.2, 0, 0, -1, 0, 1, 0, 0])", A),
     ("numpy.array", "ACTION: numpy.array([0.12, -0.05, 0.2, 0, 0, -1, 0, 1, 0, 0])", A),
     ("array", "ACTION: array([0.12, -0.05, 0.2, 0, 0, -1, 0, 1, 0, 0])", A),
@@ -62,7 +64,8 @@ GOOD = [
     ("double brackets", "ACTION: np.array([[0.12, -0.05, 0.2, 0, 0, -1, 0, 1, 0, 0]])", A),
     ("answer tags same line", "<answer>ACTION: np.array([0.12, -0.05, 0.2, 0, 0, -1, 0, 1, 0, 0])</answer>", A),
     ("answer tags own lines", "<answer>\nACTION: np.array([0.12, -0.05, 0.2, 0, 0, -1, 0, 1, 0, 0])\n</answer>", A),
-    ("answer with prose", "<answer>\nMove above the red cube.\nACTION: np.array([0.12, -0.05, 0.2, 0, 0, -1, 0, 1, 0, 0])"
+    ("answer with prose", "<answer>\nMove above the red cube.\n"
+                          "ACTION: np.array([0.12, -0.05, 0.2, 0, 0, -1, 0, 1, 0, 0])"
                           "\nThen descend.\n</answer>", A),
     ("python code fence", "```python\nACTION: np.array([0.12, -0.05, 0.2, 0, 0, -1, 0, 1, 0, 0])\n```", A),
     ("plain code fence", "```\nACTION: [0.12, -0.05, 0.2, 0, 0, -1, 0, 1, 0, 0]\n```\n", A),
@@ -173,7 +176,8 @@ BAD = [
     ("nested inner list", "ACTION: [0.12, -0.05, 0.2, [0, 0, -1], 0, 1, 0, 0]", ["flat"]),
     ("concatenate", "ACTION: np.concatenate([[0.12, -0.05, 0.2], [0, 0, -1], [0, 1, 0], [0]])", ["no [...] list"]),
     ("scaled after", "ACTION: np.array([0.12, -0.05, 0.2, 0, 0, -1, 0, 1, 0, 0]) * 2", ["goes on after", "* 2"]),
-    ("added after", "ACTION: np.array([0.12, -0.05, 0.2, 0, 0, -1, 0, 1, 0, 0]) + np.array([0, 0, 0.1, 0, 0, 0, 0, 0, 0,"
+    ("added after", "ACTION: np.array([0.12, -0.05, 0.2, 0, 0, -1, 0, 1, 0, 0]) "
+                    "+ np.array([0, 0, 0.1, 0, 0, 0, 0, 0, 0,"
                     " 0])", ["goes on after"]),
     ("method after", "ACTION: np.array([0.12, -0.05, 0.2, 0, 0, -1, 0, 1, 0, 0]).tolist()", ["goes on after"]),
     ("parenthesis prose after", "ACTION: np.array([0.12, -0.05, 0.2, 0, 0, -1, 0, 1, 0, 0]) (hover)",

@@ -12,9 +12,18 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from rmdata.axes import (DegenerateCloudError, _canonical_sign, angle_between_deg, axes_from_matrix, frame_from_axes,
-                         matrix_to_euler_xyz, matrix_to_quat_wxyz, part_from_points, quat_wxyz_to_matrix,
-                         rotation_from_axes)
+from rmdata.axes import (
+    DegenerateCloudError,
+    _canonical_sign,
+    angle_between_deg,
+    axes_from_matrix,
+    frame_from_axes,
+    matrix_to_euler_xyz,
+    matrix_to_quat_wxyz,
+    part_from_points,
+    quat_wxyz_to_matrix,
+    rotation_from_axes,
+)
 from rmdata.errors import RmdataError
 
 SQRT_HALF = np.sqrt(0.5)
@@ -25,7 +34,7 @@ SQRT_HALF = np.sqrt(0.5)
 
 def box_volume_grid(l, w, h, n=(21, 13, 7)):
     """A regular grid filling the box, corners included (so the extents are exact)."""
-    xs, ys, zs = (np.linspace(-s / 2, s / 2, k) for s, k in zip((l, w, h), n))
+    xs, ys, zs = (np.linspace(-s / 2, s / 2, k) for s, k in zip((l, w, h), n, strict=True))
     return np.stack(np.meshgrid(xs, ys, zs, indexing="ij"), -1).reshape(-1, 3)
 
 
@@ -483,9 +492,10 @@ def test_euler_matches_maniskill_pd_ee_pose_convention(seed):
 
 def test_euler_round_trip_from_maniskill_angles_batch():
     rng = np.random.default_rng(3)
-    angles = np.column_stack([rng.uniform(-np.pi, np.pi, 40), rng.uniform(-1.5, 1.5, 40), rng.uniform(-np.pi, np.pi, 40)])
+    angles = np.column_stack([rng.uniform(-np.pi, np.pi, 40), rng.uniform(-1.5, 1.5, 40),
+                              rng.uniform(-np.pi, np.pi, 40)])
     Ms = _torch_euler_to_matrix(angles)
-    for ang, M in zip(angles, Ms):
+    for ang, M in zip(angles, Ms, strict=True):
         e = matrix_to_euler_xyz(M)
         np.testing.assert_allclose(e, ang, atol=1e-10)  # principal range: the angles themselves come back
         np.testing.assert_allclose(_torch_euler_to_matrix(e), M, atol=1e-12)

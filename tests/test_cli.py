@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 
 import rmdata
-from rmdata.format.testing import make_test_episode
 from rmdata.format import store
+from rmdata.testing.episodes import make_test_episode
 
 RMDATA = [sys.executable, "-m", "rmdata"]
 
@@ -41,7 +41,7 @@ def test_help_lists_the_commands():
 def test_tasks_lists_every_task():
     p = run("tasks")
     assert p.returncode == 0
-    from rmdata.collect.tasks import TASKS
+    from rmdata.sim.tasks import TASKS
 
     assert len(TASKS) == 13 and all(name in p.stdout for name in TASKS)
 

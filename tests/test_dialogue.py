@@ -12,7 +12,8 @@ from rmdata.records import Message
 
 U1 = ("Scene information:\ngripper: position [0.000, 0.000, 0.300]; ...\n\nScene observation: <image>\n\n"
       "The task: stack the red cube on top of the green cube.")
-A1 = "<think>The red cube is at x = 0.1.</think>\n<answer>ACTION: np.array([0.1, 0, 0.2, 0, 0, -1, 0, 1, 0, 0])</answer>"
+A1 = ("<think>The red cube is at x = 0.1.</think>\n"
+      "<answer>ACTION: np.array([0.1, 0, 0.2, 0, 0, -1, 0, 1, 0, 0])</answer>")
 HINT2 = "Move over the red cube first, then descend."
 U2_BODY = "The gripper reached the target.\n\nScene information:\ngripper: position [0.100, 0.000, 0.200]; ...\n\n" \
           "Scene observation: <image>"

@@ -9,8 +9,15 @@ import numpy as np
 import pytest
 
 import rmdata
-from rmdata.prompt import BASE_PROMPT, first_prompt, parse_scene_text, render_gripper, render_part, render_scene, \
-    round_prompt
+from rmdata.prompt import (
+    BASE_PROMPT,
+    first_prompt,
+    parse_scene_text,
+    render_gripper,
+    render_part,
+    render_scene,
+    round_prompt,
+)
 from rmdata.records import IMAGE_MARKER, GripperPose, Part, SceneInfo
 
 PROMPT_FILE = Path(rmdata.__file__).with_name("base_prompt.txt")
@@ -65,9 +72,11 @@ def test_render_scene_exact_text():
         "gripper: position [0.000, 0.000, 0.300]; longitudinal axis [0.000, 0.000, -1.000]; "
         "binormal axis [0.000, 1.000, 0.000]; state open\n"
         "red cube: center [0.123, -0.046, 0.020]; size (l, w, h) [0.040, 0.040, 0.040]; "
-        "longitudinal axis [1.000, 0.000, 0.000]; normal axis [0.000, 0.000, 1.000]; binormal axis [0.000, -1.000, 0.000]\n"
+        "longitudinal axis [1.000, 0.000, 0.000]; normal axis [0.000, 0.000, 1.000]; "
+        "binormal axis [0.000, -1.000, 0.000]\n"
         "green cube: center [0.300, 0.200, 0.020]; size (l, w, h) [0.040, 0.040, 0.040]; "
-        "longitudinal axis [0.600, 0.800, 0.000]; normal axis [0.000, 0.000, 1.000]; binormal axis [0.800, -0.600, 0.000]"
+        "longitudinal axis [0.600, 0.800, 0.000]; normal axis [0.000, 0.000, 1.000]; "
+        "binormal axis [0.800, -0.600, 0.000]"
     )
 
 
@@ -144,7 +153,7 @@ def test_render_parse_round_trip(seed):
     for f in ("position", "longitudinal", "binormal"):
         np.testing.assert_allclose(getattr(back.gripper, f), np.round(getattr(scene.gripper, f), 3), atol=1e-12)
     assert [p.name for p in back.parts] == [p.name for p in scene.parts]
-    for p, q in zip(scene.parts, back.parts):
+    for p, q in zip(scene.parts, back.parts, strict=True):
         for f in ("center", "size", "longitudinal", "normal", "binormal"):
             np.testing.assert_allclose(getattr(q, f), np.round(getattr(p, f), 3), atol=1e-12)
             assert np.abs(getattr(q, f) - getattr(p, f)).max() <= 0.0005 + 1e-12

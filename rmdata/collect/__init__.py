@@ -1,0 +1,10 @@
+"""Collection: the loop that turns a simulator, a teacher and an annotator into episode files.
+
+``collector.py`` (``run_collect``: plans the seeds, picks an executor, gathers the results) sits over the executor
+seam (``executor.py``: ``InProcessExecutor``; ``pool.py``: ``ProcessPoolExecutor`` with ``cpu_slots.py``), which
+runs one episode at a time (``episode.py``: ``run_episode``) with the seams ``config.py`` builds, and reports in
+``summary.py``'s records. ``teachers/`` and ``annotators/`` are the two seams the loop talks to, one registry each.
+
+May import: ``rmdata.sim``, ``rmdata.format`` and the core. Work flows down (collector → executors → episode →
+seams), results flow back up; nothing here imports a module above it (import-linter's contracts).
+"""

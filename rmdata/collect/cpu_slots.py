@@ -20,7 +20,8 @@ from __future__ import annotations
 import contextlib
 import os
 import time
-from typing import Any, Iterator
+from collections.abc import Iterator
+from typing import Any
 
 SLOT_WAIT_S = 10.0  # longer than any honest wait (a few CPU bursts of the other workers); then go on without
 

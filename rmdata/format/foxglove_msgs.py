@@ -11,7 +11,8 @@ from __future__ import annotations
 import json
 from collections import Counter
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
+from itertools import pairwise
 from typing import Any
 
 import jsonschema
@@ -30,12 +31,21 @@ from foxglove.messages import (
     Timestamp,
     Vector3,
 )
-
-from mcap.records import Channel as McapChannel, Message as McapMessage, Schema as McapSchema
+from mcap.records import Channel as McapChannel
+from mcap.records import Message as McapMessage
+from mcap.records import Schema as McapSchema
 from mcap_protobuf.decoder import DecoderFactory
 
 from rmdata.records import (
-    SCHEMA_VERSION, Episode, GoalPose, GripperPose, Image, Outcome, Part, Round, SceneInfo,
+    SCHEMA_VERSION,
+    Episode,
+    GoalPose,
+    GripperPose,
+    Image,
+    Outcome,
+    Part,
+    Round,
+    SceneInfo,
 )
 
 IMAGE_TOPIC, PARTS_TOPIC, TF_TOPIC = "/camera/image", "/scene/parts", "/tf"
@@ -191,7 +201,7 @@ def created_ns(created: str) -> int | None:
     try:
         dt = datetime.fromisoformat(created)
         if dt.tzinfo is None:
-            dt = dt.replace(tzinfo=timezone.utc)  # a naive stamp is taken as UTC, so the file is machine-independent
+            dt = dt.replace(tzinfo=UTC)  # a naive stamp is taken as UTC, so the file is machine-independent
         return int(dt.timestamp() * 1e9)
     except (ValueError, OverflowError, OSError):
         return None
@@ -370,7 +380,7 @@ def check_rounds(scan: McapContent, js: dict[str, dict[int, tuple[int, dict[str,
             problems.append(f"inconsistent round indices: {topic} lacks rounds {missing} and has extra rounds "
                             f"{extra} compared with {USER}")
     times = [users[i][0] for i in sorted(users)]
-    if any(b <= a for a, b in zip(times, times[1:])):
+    if any(b <= a for a, b in pairwise(times)):
         problems.append(f"inconsistent round indices: {USER} messages are not in strictly increasing log time")
     for i, (_, h) in js[HINT].items():
         if i not in users or users[i][1]["hint"] != h["hint"]:

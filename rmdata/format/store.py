@@ -18,21 +18,32 @@ import json
 import os
 import re
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import foxglove
 from foxglove.channels import CompressedImageChannel, FrameTransformsChannel, SceneUpdateChannel
 from foxglove.mcap import MCAPWriteOptions
 from mcap.reader import make_reader
-from mcap.records import Channel as McapChannel, Message as McapMessage, Metadata, Schema as McapSchema
+from mcap.records import Channel as McapChannel
+from mcap.records import Message as McapMessage
+from mcap.records import Metadata
+from mcap.records import Schema as McapSchema
 from mcap.stream_reader import StreamReader
 
 from rmdata.errors import EpisodeFormatError, RmdataError
 from rmdata.format import foxglove_msgs as fm
 from rmdata.format.foxglove_msgs import (
-    EPISODE, IMAGE_TOPIC, JSON_CHANNELS, PARTS_TOPIC, ROUND_TOPICS, TF_TOPIC, USER, json_schema,
+    EPISODE,
+    IMAGE_TOPIC,
+    JSON_CHANNELS,
+    PARTS_TOPIC,
+    ROUND_TOPICS,
+    TF_TOPIC,
+    USER,
+    json_schema,
 )
 from rmdata.records import SCHEMA_VERSION, Episode, EpisodeMeta, Message
 
@@ -155,7 +166,7 @@ def _write_mcap(fileobj: Any, episode: Episode) -> None:
               for t in JSON_CHANNELS}
         channels = [image_ch, parts_ch, tf_ch, *js.values()]
         times = fm.round_times_ns(episode)
-        for r, t in zip(episode.rounds, times):
+        for r, t in zip(episode.rounds, times, strict=True):
             # All messages of a round share its log time: that is how a reader pairs the image with its round.
             for topic, payload in fm.round_json(r):
                 js[topic].log(_dumps(payload), log_time=t)

@@ -129,8 +129,12 @@ def build_tiny_qwen25vl(folder: str | os.PathLike, *, seed: int = 0) -> Path:
     Returns the folder. Deterministic in ``seed``; the global torch RNG is left as it was.
     """
     import torch
-    from transformers import (Qwen2_5_VLForConditionalGeneration, Qwen2_5_VLProcessor, Qwen2VLImageProcessor,
-                              Qwen2VLVideoProcessor)
+    from transformers import (
+        Qwen2_5_VLForConditionalGeneration,
+        Qwen2_5_VLProcessor,
+        Qwen2VLImageProcessor,
+        Qwen2VLVideoProcessor,
+    )
 
     folder = Path(folder)
     if folder.exists() and (not folder.is_dir() or any(folder.iterdir())):

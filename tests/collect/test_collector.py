@@ -7,12 +7,15 @@ from pathlib import Path
 import pytest
 
 import rmdata
-from rmdata.collect.annotators import NoAnnotator
-from rmdata.collect.collector import CollectConfig, CollectSummary, format_summary, run_collect, run_episode
-from rmdata.collect.fake import FakeStackSim
-from rmdata.collect.oracle import ScriptedTeacher
+from rmdata.collect.annotators.base import NoAnnotator
+from rmdata.collect.collector import run_collect
+from rmdata.collect.config import CollectConfig
+from rmdata.collect.episode import run_episode
+from rmdata.collect.summary import CollectSummary, format_summary
+from rmdata.collect.teachers.oracle import ScriptedTeacher
 from rmdata.errors import ConfigError
 from rmdata.records import Conversation
+from rmdata.testing.fake_sim import FakeStackSim
 
 
 class ScriptAnnotator:
@@ -144,7 +147,8 @@ def test_bad_config_is_a_clear_error(tmp_path: Path, field, value, needle):
     cfg = CollectConfig(out=tmp_path / "ds", progress=False)
     setattr(cfg, field, value)
     with pytest.raises(ConfigError, match=needle.replace("(", r"\(").replace(")", r"\)")):
-        run_collect(cfg, sim=FakeStackSim() if field in ("task", "episodes", "max_rounds", "teacher_noise") else FakeStackSim())
+        run_collect(cfg, sim=FakeStackSim() if field in ("task", "episodes", "max_rounds", "teacher_noise")
+                    else FakeStackSim())
 
 
 def test_unwritable_out_is_a_clear_error(tmp_path: Path):
@@ -182,7 +186,7 @@ def test_a_teacher_that_gives_up_fails_the_episode_and_the_run_goes_on(tmp_path:
 def test_replay_annotator_feeds_hints_per_round_and_per_seed(tmp_path: Path):
     import json
 
-    from rmdata.collect.annotators import make_annotator
+    from rmdata.collect.annotators.registry import make_annotator
 
     f = tmp_path / "hints.json"
     f.write_text(json.dumps({"default": [None, "Move over the cube first."],

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import time
+from itertools import pairwise
 from pathlib import Path
 
 import pytest
@@ -92,7 +93,7 @@ def test_slot_holders_in_different_processes_never_overlap(tmp_path: Path):
     assert [p.exitcode for p in procs] == [0, 0, 0]
     spans = sorted(tuple(map(float, line.split())) for log in logs for line in log.read_text().splitlines())
     assert len(spans) == 12
-    assert all(prev[1] <= nxt[0] for prev, nxt in zip(spans, spans[1:])), spans  # one at a time
+    assert all(prev[1] <= nxt[0] for prev, nxt in pairwise(spans)), spans  # one at a time
 
 
 def test_available_cores_is_positive():

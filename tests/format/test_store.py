@@ -11,6 +11,7 @@ import sys
 import threading
 import time
 from dataclasses import replace
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -23,10 +24,16 @@ from scipy.spatial.transform import Rotation
 from rmdata.errors import EpisodeFormatError
 from rmdata.format import store
 from rmdata.format.store import (
-    EpisodeExistsError, iter_episodes, load_episode, reserve_episode_id, summarize, validate_path, write_episode,
+    EpisodeExistsError,
+    iter_episodes,
+    load_episode,
+    reserve_episode_id,
+    summarize,
+    validate_path,
+    write_episode,
 )
-from rmdata.format.testing import as_plain, make_test_episode
 from rmdata.records import SCHEMA_VERSION, Episode
+from rmdata.testing.episodes import as_plain, make_test_episode
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -104,7 +111,7 @@ def test_log_times_strictly_increasing_even_for_equal_starts(tmp_path: Path) -> 
     ep = replace(ep, rounds=tuple(replace(r, started=1_700_000_000.0) for r in ep.rounds))
     path = write_episode(tmp_path, ep)
     times = [m.log_time for _, _, m in _messages(path, ["/rmdata/user_turn"])]
-    assert times[0] == 1_700_000_000 * 10**9 and all(b > a for a, b in zip(times, times[1:]))
+    assert times[0] == 1_700_000_000 * 10**9 and all(b > a for a, b in pairwise(times))
     assert as_plain(load_episode(path)) == as_plain(ep)
     episode_msg = _messages(path)[-1]
     assert episode_msg[1].topic == "/rmdata/episode" and episode_msg[2].log_time > times[-1]
@@ -357,7 +364,7 @@ def test_foxglove_channels_read_with_plain_mcap_and_protobuf(tmp_path: Path) -> 
 
     _, update = by["/scene/parts"][0]
     assert [e.id for e in update.entities] == [p.name for p in r0.scene.parts]
-    for ent, part in zip(update.entities, r0.scene.parts):
+    for ent, part in zip(update.entities, r0.scene.parts, strict=True):
         assert ent.frame_id == "world" and len(ent.cubes) == 1 and len(ent.arrows) == 3
         cube = ent.cubes[0]
         Rc = R(cube.pose.orientation)
@@ -365,7 +372,7 @@ def test_foxglove_channels_read_with_plain_mcap_and_protobuf(tmp_path: Path) -> 
         np.testing.assert_allclose(Rc, np.stack([part.longitudinal, part.binormal, -part.normal], 1), atol=1e-6)
         np.testing.assert_allclose([cube.size.x, cube.size.y, cube.size.z], part.size, atol=1e-9)
         np.testing.assert_allclose([cube.pose.position.x, cube.pose.position.y, cube.pose.position.z], part.center)
-        for arrow, axis in zip(ent.arrows, (part.longitudinal, part.binormal, part.normal)):
+        for arrow, axis in zip(ent.arrows, (part.longitudinal, part.binormal, part.normal), strict=True):
             np.testing.assert_allclose(R(arrow.pose.orientation)[:, 0], axis, atol=1e-6)
         assert len({(a.color.r, a.color.g, a.color.b) for a in ent.arrows}) == 3
     _, tfs = by["/tf"][0]
@@ -400,7 +407,7 @@ _KILL_LOOP = """
 import itertools, sys
 from pathlib import Path
 from rmdata.format.store import reserve_episode_id, write_episode
-from rmdata.format.testing import make_test_episode
+from rmdata.testing.episodes import make_test_episode
 d = Path(sys.argv[1])
 for _ in itertools.count():
     eid, partial = reserve_episode_id(d)

@@ -1,0 +1,151 @@
+"""The scripted annotator plays the person at the terminal: it watches the outcome (it may use simulator state, as a
+person watching the scene would) and writes short hints like the paper's ("We are doing good, continue",
+"Move over the cube first", "The cube was knocked over because the gripper is too low").
+"""
+
+from __future__ import annotations
+
+import random
+
+import numpy as np
+
+from rmdata.collect.annotators.base import RoundContext
+from rmdata.instruction import plan_from_instruction
+
+
+def _tilt_deg(q_wxyz) -> float:
+    """How far a box-like part is from resting on one of its faces (0 = upright)."""
+    from rmdata.axes import quat_wxyz_to_matrix
+
+    R = quat_wxyz_to_matrix(np.asarray(q_wxyz))
+    return float(np.degrees(np.arccos(np.clip(np.abs(R[2, :]).max(), -1.0, 1.0))))
+
+
+class ScriptedAnnotator:
+    """Hints from what happened: knocked parts, a too-low gripper, a grasp off the part, a missed grasp."""
+
+    name = "scripted"
+
+    def __init__(self, seed: int = 0, encourage: float = 0.25):
+        self.seed = seed
+        self._rng = random.Random(seed)
+        self.encourage = encourage
+
+    def begin_episode(self, episode_seed: int) -> None:
+        self._rng = random.Random(f"annotator-{self.seed}-{episode_seed}")
+
+    def identity(self) -> dict:
+        return {"name": "scripted", "encourage": self.encourage}
+
+    def hint(self, ctx: RoundContext) -> str | None:
+        if ctx.parse_error or ctx.action is None or ctx.outcome is None or ctx.outcome.success:
+            return None  # parse failures get automatic feedback; a finished task needs no hint
+        kind = _plan_kind(ctx.instruction)
+        if kind in ("open", "close"):
+            h = self._drawer_hint(ctx, opening=kind == "open")
+        elif kind == "push":
+            h = self._push_hint(ctx)
+        else:
+            h = self._pick_place_hint(ctx)
+        if h:
+            return h
+        if ctx.outcome.status == "unreachable":
+            return "The gripper could not reach that pose. Choose a pose it can reach."
+        if self._rng.random() < self.encourage:
+            return "We are doing good, continue."
+        return None
+
+    @staticmethod
+    def _moved(ctx: RoundContext, name: str | None) -> tuple[np.ndarray, np.ndarray] | None:
+        if not name or name not in ctx.state_before or name not in ctx.state_after:
+            return None
+        return np.asarray(ctx.state_before[name]["position"]), np.asarray(ctx.state_after[name]["position"])
+
+    def _drawer_hint(self, ctx: RoundContext, opening: bool) -> str | None:
+        a = ctx.action
+        pos = self._moved(ctx, ctx.main_part)
+        grip_after = np.asarray(ctx.state_after.get("gripper", {}).get("position", a.position))
+        grip_before = ctx.scene.gripper.position
+        if pos is None:
+            return None
+        handle_before, handle_after = pos
+        handle_moved = float(np.linalg.norm(handle_after - handle_before))
+        gripper_moved = float(np.linalg.norm(grip_after - grip_before))
+        if (opening and a.gripper == 1 and not ctx.scene.gripper.closed
+                and np.linalg.norm(grip_after - handle_after) > 0.03):
+            return "Close the gripper only when the fingers are around the drawer handle; move onto the handle first."
+        if opening and a.gripper == 1 and ctx.scene.gripper.closed and gripper_moved > 0.05 and handle_moved < 0.02:
+            return "The gripper slipped off the handle. Open it and grasp the handle again before pulling."
+        if (not opening and a.gripper == 1 and ctx.scene.gripper.closed
+                and gripper_moved > 0.05 and handle_moved < 0.005):
+            if np.linalg.norm((grip_after - handle_after)[1:]) > 0.03:
+                return "The push missed the drawer. Line the gripper up with the handle before pushing."
+        if ctx.outcome.status == "unreachable":
+            return "The gripper could not reach that pose. Approach the handle from the front of the cabinet."
+        return None
+
+    def _push_hint(self, ctx: RoundContext) -> str | None:
+        pos = self._moved(ctx, ctx.main_part)
+        goal = next((v["position"] for k, v in ctx.state_after.items()
+                     if isinstance(v, dict) and "position" in v and k not in (ctx.main_part, "gripper")), None)
+        if pos is None or goal is None:
+            return None
+        before, after = pos
+        goal = np.asarray(goal)
+        if np.linalg.norm(after - before) > 0.01 and (np.linalg.norm((after - goal)[:2])
+                                                       > np.linalg.norm((before - goal)[:2]) + 0.01):
+            return (f"The {ctx.main_part} went the wrong way. Go behind it, on the far side from the goal, "
+                    "and push it again.")
+        return None
+
+    def _pick_place_hint(self, ctx: RoundContext) -> str | None:
+        name = ctx.main_part
+        a = ctx.action
+        before = ctx.state_before.get(name, {}) if name else {}
+        after = ctx.state_after.get(name, {}) if name else {}
+        flags = ctx.state_after.get("flags", {})
+        grasped = any(v for k, v in flags.items() if "grasp" in k)
+        was_grasped = any(v for k, v in ctx.state_before.get("flags", {}).items() if "grasp" in k)
+        if was_grasped and not grasped and a.gripper == 0 and name:
+            # Released, and the task is not done (success returned above): it missed the target.
+            return (f"The {name} was released in the wrong place. Pick it up again and hold it right above the "
+                    "target before opening the gripper.")
+        if was_grasped and not grasped and name:
+            return f"The {name} slipped out of the gripper. Open it, move over the {name} and grasp it again."
+        if before and after:
+            moved = float(np.linalg.norm(np.subtract(after["position"], before["position"])))
+            # A ball rolls: only box-like parts can be knocked over.
+            tilted = not after.get("round", False) and _tilt_deg(after["quat_wxyz"]) > 20.0
+            if not grasped and tilted:
+                return f"The {name} was knocked over because the gripper is too low."
+            if not grasped and moved > 0.015 and a.gripper == 0:
+                return f"The gripper pushed the {name}. Move over the {name} first, then go straight down."
+        if ctx.outcome.status == "unreachable" and a.position[2] < 0.01:
+            return "The gripper is too low: it hit the table. Keep the target above the table."
+        if before and name and a.gripper == 0 and not ctx.scene.gripper.closed:
+            obj = np.asarray(ctx.state_after[name]["position"])
+            off = a.position[:2] - obj[:2]
+            if np.linalg.norm(off) > 0.02:
+                axis = "y" if abs(off[1]) >= abs(off[0]) else "x"
+                return (f"The gripper is off in {axis} by {abs(off[1 if axis == 'y' else 0]) * 100:.0f} cm. "
+                        f"Move over the {name} first.")
+        if a.gripper == 1 and not grasped and name and any("grasp" in k for k in flags):
+            return f"The grasp missed the {name}. Open the gripper and move over it again."
+        if name and a.gripper == 0 and not ctx.scene.gripper.closed:
+            # A person looking at the scene knows the part's true shape; for a cube any face axis will do.
+            size = np.asarray(after.get("size", [1.0, 1.0, 1.0]))
+            long_axis = np.asarray(after.get("longitudinal", [1.0, 0.0, 0.0]))
+            elongated = float(size.max()) >= 1.3 * float(size.min())
+            low = a.position[2] < float(after.get("position", [0, 0, 0])[2]) + 0.05
+            if elongated and low and abs(float(a.binormal @ long_axis)) > 0.7:
+                return (f"The gripper's lateral axis should be perpendicular to the {name}'s longitudinal axis, "
+                        "not parallel to it.")
+        return None
+
+
+def _plan_kind(instruction: str) -> str | None:
+    # The person knows what the task asks; the task suite's instruction grammar says it in one word.
+    try:
+        return plan_from_instruction(instruction).kind
+    except ValueError:
+        return None

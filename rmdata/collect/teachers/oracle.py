@@ -1,0 +1,281 @@
+"""The scripted oracle teacher: solves table-top tasks geometrically from the prompt's scene information and the
+conversation only — never from simulator state — so that its dialogues are valid training data.
+
+It is reactive: every round it reads the *latest* scene table, works out which step of the plan the scene is in
+(gripper open/closed, part held or not, part over the target or not) and answers the next goal pose, with its
+reasoning written in the paper's style (scene analysis, step plan, axis derivation, collision offsets, the ACTION line,
+what to do next under each outcome). A noise option makes it err as real teachers do (too low, off in y, wrong
+axis), so that the annotator's hints matter.
+"""
+
+from __future__ import annotations
+
+import random
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from rmdata.collect.teachers.geometry import (
+    ALIGN_XY,
+    DOWN,
+    GRASP_PARTS,
+    LIFT_CLEAR,
+    LIFT_MAX,
+    NEAR_GAP,
+    NEAR_MAX,
+    PLACE_CLEARANCE,
+    PREGRASP_CLEARANCE,
+    TARGET_PARTS,
+    TRANSPORT_CLEARANCE,
+    action_line,
+    find_part,
+    footprint,
+    grasp_binormal,
+    grasp_height,
+    height_of,
+    is_round,
+    vec_text,
+)
+from rmdata.collect.teachers.oracle_contact import contact_step
+from rmdata.instruction import Plan, plan_from_instruction
+from rmdata.prompt import parse_scene_text
+from rmdata.records import Conversation, Part, SceneInfo
+
+NOISE_KINDS = ("too_low", "off_y", "wrong_axis")
+
+_TASK_RE = re.compile(r"The task:\s*(.+?)\.?\s*$", re.M)
+
+
+class ScriptedTeacher:
+    """Deterministic given its seed; ``noise`` is the probability per round of one realistic mistake."""
+
+    name = "scripted"
+
+    def __init__(self, noise: float = 0.0, seed: int = 0):
+        if not 0.0 <= noise <= 1.0:
+            raise ValueError("noise must be between 0 and 1")
+        self.noise = noise
+        self.seed = seed
+        self._rng = random.Random(seed)
+        self._erred_last = False
+
+    def begin_episode(self, episode_seed: int) -> None:
+        # One stream per episode, so an episode's mistakes do not depend on which episodes ran before it (resume).
+        self._rng = random.Random(f"teacher-{self.seed}-{episode_seed}")
+        self._erred_last = False
+
+    def identity(self) -> dict:
+        return {"name": "scripted", "kind": "oracle", "noise": self.noise}
+
+    def respond(self, conversation: Conversation) -> str:
+        users = [m for m in conversation.messages if m.role == "user"]
+        if not users:
+            raise ValueError("the conversation has no user turn")
+        m = _TASK_RE.search(users[0].text)
+        if not m:
+            raise ValueError("the first user turn holds no 'The task:' line")
+        instruction = m.group(1).strip()
+        scene = parse_scene_text(users[-1].text)
+        if scene is None:
+            raise ValueError("the last user turn holds no scene information")
+        plan = plan_from_instruction(instruction)
+        hinted = bool(users[-1].hint)
+        mistake = None
+        if self.noise and not hinted and not self._erred_last and self._rng.random() < self.noise:
+            mistake = self._rng.choice(NOISE_KINDS)
+        self._erred_last = mistake is not None
+        return _Solver(plan, instruction, scene, mistake, hinted).answer()
+
+
+@dataclass(frozen=True)
+class Release:
+    """Where a carried part goes: the point above which it is released and the support surface height there."""
+
+    what: str  # how the reasoning names the place ("the green cube", "a spot next to the apple")
+    xy: np.ndarray
+    top: float
+
+
+PLAN_TEXT = {
+    "place": "1) move above the {src}; 2) lower the gripper to grasp height; 3) close the gripper; 4) lift it; "
+             "5) move above the {dst}; 6) lower it onto the {dst}; 7) open the gripper to release it.",
+    "near": "1) move above the {src}; 2) lower the gripper to grasp height; 3) close the gripper; 4) lift it; "
+            "5) move it above a free spot next to the {dst}; 6) lower it to the table; 7) open the gripper.",
+    "lift": "1) move above the {src}; 2) lower the gripper to grasp height; 3) close the gripper; 4) lift it up.",
+}
+
+
+class _Solver:
+    """One round's reasoning. Keeps the text in the order the paper's examples use."""
+
+    def __init__(self, plan: Plan, instruction: str, scene: SceneInfo, mistake: str | None, hinted: bool):
+        self.plan, self.instruction, self.scene, self.mistake, self.hinted = plan, instruction, scene, mistake, hinted
+        self.lines: list[str] = []
+
+    def say(self, s: str) -> None:
+        self.lines.append(s)
+
+    def answer(self) -> str:
+        g = self.scene.gripper
+        self.say(f"Scene analysis: the task is to {self.instruction}.")
+        for p in self.scene.parts:
+            self.say(f"The {p.name} is centred at {vec_text(p.center)} with size (l, w, h) {vec_text(p.size)}; "
+                     f"its longitudinal axis is {vec_text(p.longitudinal)} "
+                     f"and its normal axis is {vec_text(p.normal)}.")
+        self.say(f"The gripper is at {vec_text(g.position)}, pointing along {vec_text(g.longitudinal)}, "
+                 f"and it is {'closed' if g.closed else 'open'}.")
+        if self.hinted:
+            self.say("I take that into account and re-check where the gripper and the parts are now.")
+        if self.plan.kind in ("open", "close", "push"):
+            p, l, b, grip, nxt = contact_step(self)
+        else:
+            self.say("Plan: " + PLAN_TEXT[self.plan.kind].format(src=self.plan.source, dst=self.plan.target))
+            p, l, b, grip, nxt = self.step()
+        p, b = self.apply_mistake(p, b, grip)
+        think = "\n".join(self.lines + [f"Next: {nxt}"])
+        return f"<think>\n{think}\n</think>\n<answer>\n{action_line(p, l, b, grip)}\n</answer>"
+
+    def apply_mistake(self, p: np.ndarray, b: np.ndarray, grip: int) -> tuple[np.ndarray, np.ndarray]:
+        # Mistakes are made silently, as a real teacher's are: the reasoning stays confident.
+        p = np.array(p, dtype=float)
+        if self.mistake == "too_low":
+            p[2] -= 0.035
+        elif self.mistake == "off_y":
+            p[1] += 0.035
+        elif self.mistake == "wrong_axis" and not self.scene.gripper.closed:
+            b = np.array([b[1], -b[0], 0.0]) if abs(b[2]) < 0.5 else b
+        return p, b
+
+    # ------------------------------------------------------------------ pick-and-place plans
+    def release_for(self, src: Part, h_src: float) -> tuple[Release, bool]:
+        """Where the carried part goes, and whether it already rests there (the task then is done)."""
+        dst = find_part(self.scene, self.plan.target, TARGET_PARTS)
+        h_dst = height_of(dst)
+        if self.plan.kind == "place":
+            top = float(dst.center[2] + h_dst / 2)
+            inside = max(0.025, 0.35 * float(min(dst.size[0], dst.size[1])))
+            done = (np.linalg.norm(src.center[:2] - dst.center[:2]) < inside
+                    and src.center[2] - h_src / 2 > top - 0.02)
+            return Release(f"the {dst.name}", dst.center[:2].copy(), top), done
+        # near: a free spot beside the target. The fingers must open sideways there, not toward the target (they
+        # would push it): the spot lies across the finger-opening axis, on the side the object comes from.
+        g = self.scene.gripper
+        across = np.array([-g.binormal[1], g.binormal[0]])
+        across = across / np.linalg.norm(across) if np.linalg.norm(across) > 1e-6 else np.array([0.0, -1.0])
+        away = src.center[:2] - dst.center[:2]
+        u = across if float(across @ away) >= 0 else -across
+        gap = min(NEAR_MAX, NEAR_GAP + 0.5 * (footprint(src) + footprint(dst)))
+        d = float(np.linalg.norm(away))
+        done = d < gap + 0.02 and src.center[2] < h_src / 2 + 0.02
+        return Release(f"a spot {gap:.3f} m from the {dst.name}'s centre, across the fingers' opening direction "
+                       f"so that they do not push the {dst.name}", dst.center[:2] + gap * u, 0.0), done
+
+    def step(self):
+        src = find_part(self.scene, self.plan.source, GRASP_PARTS)
+        g = self.scene.gripper
+        gp = g.position
+        h_src = height_of(src)
+        holding = (g.closed and np.linalg.norm(src.center[:2] - gp[:2]) < 0.04
+                   and abs(src.center[2] - gp[2]) < max(0.05, h_src / 2 + 0.02))
+        if self.plan.kind in ("place", "near"):
+            release, done = self.release_for(src, h_src)
+            if done and not holding:
+                self.say(f"The {src.name} is already where the task wants it; the task should be complete. I move the "
+                         "gripper straight up, away from it.")
+                return (gp + [0, 0, 0.08], g.longitudinal, g.binormal, 0,
+                        "the task is done once the gripper is clear.")
+            if holding:
+                return self.carry(src, h_src, release)
+        elif holding:
+            return self.lift(src)
+        if g.closed:
+            self.say("The gripper is closed but holds nothing, so the grasp failed. "
+                     "Opening the gripper is a standalone "
+                     "step; I open it where it is.")
+            return gp, g.longitudinal, g.binormal, 0, f"move above the {src.name} again and retry the grasp."
+        return self.approach(src, h_src)
+
+    def approach(self, src: Part, h: float):
+        g = self.scene.gripper
+        gp = g.position
+        top = (h if is_round(src) else src.center[2] + h / 2)
+        grasp_z, grasp_why = grasp_height(src)
+        b, why = grasp_binormal(src, g.binormal)
+        self.say(f"Since the {src.name} rests on the table (z = 0), its top is at about {top:.3f} m; {grasp_why}.")
+        self.say(f"Axes: for a table-top grasp the gripper longitudinal axis is "
+                 f"[0, 0, -1] (pointing down). The gripper "
+                 f"lateral (binormal) axis must be perpendicular to the {src.name}'s longitudinal axis: {why}.")
+        dxy = float(np.linalg.norm(gp[:2] - src.center[:2]))
+        pre_z = top + PREGRASP_CLEARANCE
+        if dxy <= ALIGN_XY and abs(gp[2] - grasp_z) < 0.012:
+            self.say(f"Current step 3: the gripper is around the {src.name} at grasp height "
+                     f"({dxy * 100:.1f} cm off centre), so I close it without moving.")
+            return gp, g.longitudinal, g.binormal, 1, (
+                f"if the {src.name} is held, lift it; if the grasp missed, open the gripper and approach again.")
+        if dxy <= ALIGN_XY and gp[2] > grasp_z:
+            self.say(f"Current step 2: the gripper is above the {src.name} ({dxy * 100:.1f} cm off centre; the gripper "
+                     f"hides part of it, so its centre estimate is rough now), "
+                     f"so I lower it straight down to the grasp "
+                     f"height z = {grasp_z:.3f}, keeping the orientation, and keep the gripper open.")
+            return np.array([gp[0], gp[1], grasp_z]), g.longitudinal, g.binormal, 0, (
+                f"if the fingers surround the {src.name}, close the gripper; if it was pushed, move above it again.")
+        if gp[2] < top + 0.04:
+            self.say(f"The gripper is low ({gp[2]:.3f} m) and not above the {src.name}: moving sideways now could "
+                     f"knock it over. I first move straight up to z = {pre_z:.3f}.")
+            return np.array([gp[0], gp[1], pre_z]), DOWN, b, 0, f"then move above the {src.name}."
+        self.say(f"Current step 1: move above the {src.name}. To avoid a collision I add an offset of "
+                 f"{PREGRASP_CLEARANCE:.2f} m above its top: z = {top:.3f} + {PREGRASP_CLEARANCE:.2f} = {pre_z:.3f}.")
+        return np.array([src.center[0], src.center[1], pre_z]), DOWN, b, 0, (
+            f"if the gripper is right above the {src.name}, lower it to z = {grasp_z:.3f}; "
+            "if it is off, correct the position first.")
+
+    def lift(self, src: Part):
+        g = self.scene.gripper
+        bottom = float(src.center[2] - height_of(src) / 2)
+        rise = max(0.0, LIFT_CLEAR - bottom)
+        if rise < 0.03:  # already up there and still asked: the part must have slipped a little; go higher
+            rise = 0.05
+        z = min(LIFT_MAX, float(g.position[2]) + rise)
+        self.say(f"The {src.name} is held in the gripper; its bottom is at about {bottom:.3f} m. Current step 4: lift "
+                 f"it straight up until its bottom is {LIFT_CLEAR:.2f} m above the table: z = {z:.3f}, keeping the "
+                 "gripper closed and the orientation unchanged.")
+        return (np.array([g.position[0], g.position[1], z]), g.longitudinal, g.binormal, 1,
+                f"if the {src.name} comes up with the gripper the task is done; if it slipped, open and retry.")
+
+    def carry(self, src: Part, h_src: float, rel: Release):
+        g = self.scene.gripper
+        gp = g.position
+        # The part hangs below the TCP by the height at which it was grasped, i.e. about its half height.
+        below = max(0.0, gp[2] - (src.center[2] - h_src / 2))
+        below = min(below, h_src)
+        place_z = rel.top + below + PLACE_CLEARANCE
+        carry_z = max(rel.top, 0.05) + below + TRANSPORT_CLEARANCE
+        dxy = float(np.linalg.norm(gp[:2] - rel.xy))
+        # Once lowered over the target, the gripper and the held part hide the target from the camera and its centre
+        # estimate drifts: trust the position already reached rather than lifting again.
+        align = ALIGN_XY if gp[2] >= carry_z - 0.02 else 2 * ALIGN_XY
+        self.say(f"The {src.name} is held in the gripper; its bottom is {below:.3f} m below the gripper. "
+                 f"It goes to {rel.what}, whose surface is at about {rel.top:.3f} m.")
+        if dxy > align and gp[2] < carry_z - 0.02:
+            self.say(f"Current step 4: lift the {src.name} to z = {carry_z:.3f} ({TRANSPORT_CLEARANCE:.2f} m of "
+                     f"clearance) before moving sideways, keeping the gripper closed.")
+            return np.array([gp[0], gp[1], carry_z]), g.longitudinal, g.binormal, 1, (
+                f"if the {src.name} comes up with the gripper, move it above {rel.what}; "
+                f"if it slipped, retry the grasp.")
+        if dxy > align:
+            self.say(f"Current step 5: move above {rel.what}, at [{rel.xy[0]:.3f}, {rel.xy[1]:.3f}] and z = "
+                     f"{carry_z:.3f}, keeping the rotation (the grasped {src.name} rotates with the gripper) and the "
+                     "gripper closed.")
+            return np.array([rel.xy[0], rel.xy[1], carry_z]), g.longitudinal, g.binormal, 1, (
+                f"if the {src.name} is right above {rel.what}, lower it to z = {place_z:.3f}.")
+        if gp[2] > place_z + 0.012:
+            self.say(f"Current step 6: the {src.name} is above {rel.what}. I lower it straight down until its bottom "
+                     f"is {PLACE_CLEARANCE:.2f} m above that surface: z = {rel.top:.3f} + {below:.3f} + "
+                     f"{PLACE_CLEARANCE:.2f} = {place_z:.3f}.")
+            return np.array([gp[0], gp[1], place_z]), g.longitudinal, g.binormal, 1, (
+                "then open the gripper to release it.")
+        self.say(f"Current step 7: the {src.name} sits just above {rel.what}; opening the gripper is a "
+                 "standalone step, so I open it without moving.")
+        return gp, g.longitudinal, g.binormal, 0, (
+            f"if the {src.name} rests at {rel.what}, the task is complete; otherwise pick it up again.")

@@ -1,0 +1,164 @@
+"""Oracle plans that act by contact rather than by carrying: pulling a drawer open by its handle, pushing a drawer
+shut, pushing a ball into a gate. Same rules as the pick-and-place plans: the scene table and the conversation only.
+
+Every plan is reactive: it reads where the gripper and the parts are now and answers the next goal. Being asked
+again means the task is not done yet, so a move that ended where it was meant to is followed by a further one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rmdata.collect.teachers.geometry import find_part, height_of, vec_text
+from rmdata.records import Part
+
+PRE_CONTACT = 0.10  # m in front of a handle / behind a ball before moving in
+PULL = 0.20  # m a drawer is pulled out in one move
+NUDGE = 0.04  # m a further pull or push goes past where the last one ended
+ALIGN = 0.025  # m: the gripper counts as at a via point within this
+UP = np.array([0.0, 0.0, 1.0])
+GATE_VIA = 0.12  # m in front of a gate's centre where a carried ball lines up with the mouth
+GATE_STOP = 0.04  # m short of the gate's centre where it is let go (the goal point sits near the back net)
+
+
+def _horizontal(v: np.ndarray, fallback=(-1.0, 0.0, 0.0)) -> np.ndarray:
+    h = np.array([v[0], v[1], 0.0])
+    n = np.linalg.norm(h)
+    return h / n if n > 1e-6 else np.array(fallback, dtype=float)
+
+
+def _half_depth(p: Part, u: np.ndarray) -> float:
+    """Half the extent of a part's box along direction u."""
+    return 0.5 * float(sum(s * abs(a @ u) for s, a in zip(p.size, (p.longitudinal, p.binormal, p.normal), strict=True)))
+
+
+def contact_step(solver):
+    kind = solver.plan.kind
+    if kind == "push":
+        return _push(solver)
+    return _drawer(solver, opening=kind == "open")
+
+
+def _drawer(solver, opening: bool):
+    scene = solver.scene
+    obj = solver.plan.source  # "drawer"
+    handle = find_part(scene, obj, ("handle",))
+    front = find_part(scene, obj, ("front", ""))
+    cabinet = next((p for p in scene.parts if p.name in ("cabinet", f"{obj} cabinet", "cabinet body")), None)
+    g = scene.gripper
+    gp = g.position
+    # The drawer slides along the cabinet's front normal: from the cabinet's centre out through the drawer front.
+    ref = cabinet.center if cabinet is not None else front.center - 0.1 * _horizontal(front.normal)
+    u = _horizontal(front.center - ref)
+    bar = _horizontal(handle.longitudinal, fallback=(0.0, 1.0, 0.0))
+    l = -u  # pointing into the cabinet
+    b = np.cross(l, bar)
+    b = b / np.linalg.norm(b) if np.linalg.norm(b) > 0.5 else UP.copy()
+    if b @ (g.binormal if g.binormal is not None else UP) < 0:
+        b = -b  # the fingers are alike: turn the least
+    solver.say(f"The drawer slides along {vec_text(u)} (from the cabinet's centre out through the drawer front). "
+               f"The handle bar runs along {vec_text(bar)}.")
+    solver.say(f"Axes: to reach the handle from the front the gripper longitudinal axis points into the cabinet, "
+               f"{vec_text(l)}; its lateral (binormal) axis must be perpendicular "
+               f"to the handle bar and to the pointing "
+               f"direction: {vec_text(l)} x {vec_text(bar)} gives {vec_text(b)}.")
+    if opening:
+        solver.say("Plan: 1) move in front of the handle; 2) move onto it; 3) close the gripper on it; 4) pull the "
+                   "drawer out along the sliding direction; 5) open the gripper.")
+        target = handle.center
+        at_handle = np.linalg.norm(gp - target) < ALIGN
+        holding = g.closed and np.linalg.norm(gp - handle.center) < 0.04
+        if holding:
+            pull_to = gp + (PULL if np.linalg.norm(gp - target) < ALIGN else NUDGE) * u
+            solver.say(f"Current step 4: the handle is held; I pull it straight out along {vec_text(u)} "
+                       f"to {vec_text(pull_to)}, "
+                       "keeping the gripper closed.")
+            return pull_to, g.longitudinal, g.binormal, 1, (
+                "if the drawer is open far enough the task is done; otherwise pull a little further.")
+        if g.closed:
+            solver.say("The gripper is closed but does not hold the handle; opening it is a standalone step.")
+            return gp, g.longitudinal, g.binormal, 0, "approach the handle again."
+        if at_handle:
+            solver.say("Current step 3: the fingers are around the handle, so I close the gripper without moving.")
+            return gp, g.longitudinal, g.binormal, 1, "then pull the drawer out."
+        return _via(solver, target, u, l, b, grip=0, what="the handle")
+    solver.say("Plan: 1) close the gripper (a fist pushes better); "
+               "2) move in front of the drawer front at the handle's "
+               "height; 3) push the drawer in along the sliding direction until it is flush with the cabinet.")
+    face = (float(ref @ u) + _half_depth(cabinet, u)) if cabinet is not None else float(front.center @ u) - 0.15
+    # Push point: the handle's height and lateral place, driven until the handle stands where a shut drawer has it.
+    sticking_out = float(handle.center @ u) - float(front.center @ u)
+    depth_now = float(handle.center @ u) - face - sticking_out
+    push_to = handle.center - (max(depth_now, 0.0) + 0.02) * u
+    solver.say(f"The cabinet's front face is at {face:.3f} m along {vec_text(u)}; the drawer front stands "
+               f"{max(depth_now, 0.0):.3f} m out of it.")
+    if not g.closed:
+        solver.say("Current step 1: closing the gripper is a standalone step; I close it where it is.")
+        return gp, g.longitudinal, g.binormal, 1, "then move in front of the drawer."
+    rel = gp - handle.center
+    s_out = float(rel @ u)  # how far in front of the handle the gripper is
+    off = float(np.linalg.norm(rel - s_out * u))  # how far to the side of or above/below the sliding line
+    if off < ALIGN and -0.05 < s_out < PRE_CONTACT - ALIGN:
+        # In contact already and still asked: the drawer is not shut; push further than last time.
+        push_to = gp - NUDGE * u
+        solver.say(f"Current step 3: the gripper is at the drawer and the drawer is not shut yet; I push {NUDGE:.2f} m "
+                   f"further along {vec_text(-u)} to {vec_text(push_to)}.")
+        return push_to, g.longitudinal, g.binormal, 1, "if the drawer is shut the task is done; otherwise push again."
+    if off < ALIGN and abs(s_out - PRE_CONTACT) < ALIGN:
+        solver.say(f"Current step 3: push the drawer in to {vec_text(push_to)} (its handle where a shut drawer has it, "
+                   "plus 2 cm), keeping the gripper closed.")
+        return push_to, g.longitudinal, g.binormal, 1, "if the drawer is shut the task is done; otherwise push again."
+    return _via(solver, handle.center, u, l, b, grip=1, what="the drawer front", move_in=False)
+
+
+def _via(solver, target: np.ndarray, u: np.ndarray, l: np.ndarray, b: np.ndarray, grip: int, what: str,
+         move_in: bool = True):
+    """Approach ``target`` from ``PRE_CONTACT`` out along u: first the point in front of it, then (``move_in``) the
+    target itself."""
+    g = solver.scene.gripper
+    pre = target + PRE_CONTACT * u
+    if np.linalg.norm(g.position - pre) < ALIGN and move_in:
+        solver.say(f"Current step 2: the gripper is in front of {what}; I move straight in along {vec_text(-u)} to "
+                   f"{vec_text(target)}, keeping the orientation.")
+        return target, l, b, grip, f"then close the gripper on {what}."
+    solver.say(f"Current step: to avoid hitting {what} I first go to a point {PRE_CONTACT:.2f} m in front of it, "
+               f"{vec_text(pre)}.")
+    return pre, l, b, grip, f"then move in to {what}."
+
+
+def _push(solver):
+    """Move a ball into a gate: grasp it below its equator, carry it low (so the arm passes under the crossbar) to a
+    point in front of the gate's mouth, then into the mouth, and let go."""
+    scene = solver.scene
+    ball = find_part(scene, solver.plan.source, ("body", ""))
+    gate = find_part(scene, solver.plan.target, ("", "body"))
+    g = scene.gripper
+    gp = g.position
+    solver.say(f"Plan: 1) move above the {ball.name}; 2) lower the fingertips below its equator; 3) close the gripper; "
+               f"4) carry it low, at the grasp height, so the arm passes under the {gate.name}'s crossbar, first to "
+               f"a point {GATE_VIA:.2f} m in front of the {gate.name}, then into its mouth; 5) open the gripper.")
+    holding = (g.closed and np.linalg.norm((ball.center - gp)[:2]) < 0.04 and abs(ball.center[2] - gp[2]) < 0.05)
+    if not holding:
+        if g.closed:
+            solver.say("The gripper is closed but holds nothing; opening it is a standalone step.")
+            return gp, g.longitudinal, g.binormal, 0, f"move above the {ball.name} again."
+        return solver.approach(ball, height_of(ball))
+    v = _horizontal(gate.center - gp)
+    via = gate.center - GATE_VIA * v
+    inside = gate.center - GATE_STOP * v
+    via[2] = inside[2] = gp[2]
+    solver.say(f"The {ball.name} is held at z = {gp[2]:.3f}. "
+               f"The {gate.name} is at {vec_text(gate.center)}, in direction "
+               f"{vec_text(v)} from the gripper.")
+    if np.linalg.norm((gp - inside)[:2]) < ALIGN:
+        solver.say(f"Current step 5: the {ball.name} is inside the {gate.name}'s mouth; opening the gripper is a "
+                   "standalone step, so I open it without moving.")
+        return gp, g.longitudinal, g.binormal, 0, "the task is done if the ball stays in the gate."
+    if np.linalg.norm((gp - via)[:2]) < ALIGN or float((gp - gate.center) @ v) > -GATE_VIA + ALIGN:
+        solver.say(f"Current step 4b: carry it straight into the mouth, {GATE_STOP:.2f} m short of the "
+                   f"{gate.name}'s centre: {vec_text(inside)}.")
+        return inside, g.longitudinal, g.binormal, 1, "then open the gripper."
+    solver.say(f"Current step 4a: carry it low to {vec_text(via)}, "
+               f"{GATE_VIA:.2f} m in front of the {gate.name}, keeping the "
+               "gripper closed.")
+    return via, g.longitudinal, g.binormal, 1, f"then move into the {gate.name}'s mouth."

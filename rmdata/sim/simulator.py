@@ -1,0 +1,102 @@
+"""The Simulator seam: what the collector needs from any simulator, and nothing of how it gets it.
+
+Adapters own every simulator quirk (ManiSkill3's private observation mode, MetaWorld's upside-down cameras...);
+nothing above them knows one simulator from another.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from rmdata.records import GoalPose, Image, Outcome, SceneInfo
+
+
+@dataclass(frozen=True)
+class Observation:
+    """One rendered camera frame: RGB (H, W, 3) uint8, depth (H, W) float metres (0 = no return), segmentation
+    (H, W) int ids, the camera intrinsics K (3x3) and its world-to-camera extrinsic (3x4, OpenCV convention)."""
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    segmentation: np.ndarray
+    intrinsic: np.ndarray
+    extrinsic: np.ndarray
+    camera: str = "base_camera"
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class TaskInfo:
+    """What the collector records about the task an adapter runs."""
+
+    name: str
+    instruction: str
+    env_id: str
+    env_version: str
+    reset_kwargs: dict
+
+
+class Simulator(Protocol):
+    task: TaskInfo
+
+    def reset(self, seed: int) -> Observation: ...
+
+    def observe(self) -> Observation: ...
+
+    def scene(self, obs: Observation) -> SceneInfo: ...
+
+    def execute(self, goal: GoalPose) -> Outcome: ...
+
+    def success(self) -> bool: ...
+
+    def state(self) -> dict:
+        """Privileged simulator state for the scripted annotator (a person watching sees as much);
+        never for teachers."""
+        ...
+
+    def close(self) -> None: ...
+
+
+class Rewindable(Protocol):
+    """Optional, beside Simulator: a simulator that can go back to an earlier moment (the terminal annotator's
+    /redo and /undo). ``snapshot()`` returns an opaque object holding everything ``execute`` changes (physics state
+    and the adapter's own, such as its gripper command); ``restore(s)`` puts it all back, so that ``state()`` and
+    ``scene()`` read as they did at the snapshot. A snapshot belongs to the episode it was taken in (a reset may
+    rebuild the scene) and may be restored any number of times."""
+
+    def snapshot(self) -> object: ...
+
+    def restore(self, snapshot: object) -> None: ...
+
+
+def can_rewind(sim: object) -> bool:
+    return callable(getattr(sim, "snapshot", None)) and callable(getattr(sim, "restore", None))
+
+
+def encode_image(rgb: np.ndarray, fmt: str = "jpeg", quality: int = 90, camera: str = "base_camera") -> Image:
+    import cv2
+
+    bgr = np.ascontiguousarray(rgb[..., ::-1])
+    if fmt == "jpeg":
+        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    elif fmt == "png":
+        ok, buf = cv2.imencode(".png", bgr)
+    else:
+        raise ValueError(f"unknown image format {fmt!r}")
+    if not ok:
+        raise RuntimeError("image encoding failed")
+    return Image(bytes(buf), fmt, int(rgb.shape[1]), int(rgb.shape[0]), camera)
+
+
+def deproject(depth: np.ndarray, mask: np.ndarray, intrinsic: np.ndarray, extrinsic: np.ndarray) -> np.ndarray:
+    """World-frame points of the masked pixels with a depth return — the path a real RGB-D camera takes."""
+    v, u = np.nonzero(mask & (depth > 0))
+    z = depth[v, u]
+    fx, fy, cx, cy = intrinsic[0, 0], intrinsic[1, 1], intrinsic[0, 2], intrinsic[1, 2]
+    # Pixel centres sit at +0.5 in the OpenCV convention.
+    cam = np.stack([(u + 0.5 - cx) * z / fx, (v + 0.5 - cy) * z / fy, z], axis=1)
+    R, t = extrinsic[:3, :3], extrinsic[:3, 3]
+    return (cam - t) @ R  # R^T (p - t), row-wise

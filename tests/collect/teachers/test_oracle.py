@@ -1,0 +1,126 @@
+"""The scripted oracle on hand-made scenes: which plan an instruction gives, and what each plan answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rmdata.action import parse_action
+from rmdata.collect.teachers.geometry import find_part
+from rmdata.collect.teachers.oracle import ScriptedTeacher
+from rmdata.instruction import plan_from_instruction
+from rmdata.prompt import first_prompt, round_prompt
+from rmdata.records import Conversation, GripperPose, Message, Part, SceneInfo
+
+
+@pytest.mark.parametrize("instruction,kind,source,target", [
+    ("stack the green cube on top of the yellow cube", "place", "green cube", "yellow cube"),
+    ("stack the red cube on top of the green cube", "place", "red cube", "green cube"),
+    ("put the carrot on the plate", "place", "carrot", "plate"),
+    ("put the spoon on the towel", "place", "spoon", "towel"),
+    ("move the apple near the sponge", "near", "apple", "sponge"),
+    ("move the soccer ball into the gate", "push", "soccer ball", "gate"),
+    ("pick up the can and lift it", "lift", "can", None),
+    ("grasp the basketball and lift it", "lift", "basketball", None),
+    ("open the drawer", "open", "drawer", None),
+    ("close the drawer", "close", "drawer", None),
+])
+def test_instructions_map_to_plans(instruction, kind, source, target):
+    plan = plan_from_instruction(instruction)
+    assert (plan.kind, plan.source, plan.target) == (kind, source, target)
+
+
+def test_unknown_instruction_is_refused():
+    with pytest.raises(ValueError, match="no plan"):
+        plan_from_instruction("juggle three oranges")
+
+
+def box(name, center, size, yaw=0.0):
+    c, s = np.cos(yaw), np.sin(yaw)
+    return Part(name, center, size, [c, s, 0], [0, 0, 1], [s, -c, 0])
+
+
+def scene(parts, gripper=(0.0, 0.0, 0.3), closed=False, binormal=(0.0, 1.0, 0.0)):
+    return SceneInfo(tuple(parts), GripperPose(gripper, [0, 0, -1], binormal, closed))
+
+
+def ask(instruction, sc, first=None):
+    msgs = [Message("user", first_prompt(first or sc, instruction))]
+    if first is not None:
+        msgs += [Message("assistant", "ok"), Message("user", round_prompt(sc))]
+    return parse_action(ScriptedTeacher().respond(Conversation(tuple(msgs))))
+
+
+def test_parts_are_found_by_the_naming_convention():
+    sc = scene([box("spoon bowl", [0, 0, 0.01], [0.05, 0.04, 0.02]),
+                box("spoon handle", [0.05, 0, 0.01], [0.1, 0.02, 0.01]),
+                box("towel", [0, 0.2, 0.005], [0.15, 0.15, 0.01])])
+    assert find_part(sc, "spoon", ("handle", "body", "")).name == "spoon handle"
+    assert find_part(sc, "towel", ("", "body")).name == "towel"
+    with pytest.raises(ValueError, match="no part of the 'plate'"):
+        find_part(sc, "plate", ("",))
+
+
+def test_place_first_moves_above_the_object_with_lateral_axis_across_it():
+    carrot = box("carrot", [0.1, -0.1, 0.015], [0.11, 0.03, 0.03], yaw=np.pi / 6)
+    plate = box("plate", [0.05, 0.15, 0.008], [0.19, 0.19, 0.015])
+    a = ask("put the carrot on the plate", scene([carrot, plate]))
+    assert np.allclose(a.position[:2], carrot.center[:2], atol=1e-3)
+    assert a.position[2] > 0.03 + 0.05  # above the carrot's top with clearance
+    assert np.allclose(a.longitudinal, [0, 0, -1])
+    assert abs(a.binormal @ carrot.longitudinal) < 1e-2  # fingers close across the carrot
+    assert a.gripper == 0
+
+
+def test_lift_closes_at_grasp_height_then_lifts():
+    can = Part("can body", [0.05, 0.0, 0.06], [0.12, 0.066, 0.066], [0, 0, 1], [1, 0, 0], [0, -1, 0])
+    above = scene([can], gripper=(0.05, 0.0, 0.2))
+    a = ask("pick up the can and lift it", above)  # a tall part: the palm must stay above its top
+    assert a.gripper == 0 and np.allclose(a.position, [0.05, 0.0, 0.12 - 0.03], atol=1e-3)
+    at_grasp = scene([can], gripper=(0.05, 0.0, 0.09))
+    a = ask("pick up the can and lift it", at_grasp)
+    assert a.gripper == 1 and np.allclose(a.position, [0.05, 0.0, 0.09], atol=1e-3)
+    held = scene([can], gripper=(0.05, 0.0, 0.09), closed=True)
+    a = ask("pick up the can and lift it", held)
+    assert a.gripper == 1 and a.position[2] >= 0.09 + 0.15 - 1e-6  # its bottom (0.0) goes 15 cm up
+
+
+def test_near_goes_to_a_spot_beside_the_target_not_onto_it():
+    apple = box("apple", [0.05, 0.06, 0.05], [0.06, 0.06, 0.06])  # held, lifted
+    sponge = box("sponge", [0.0, -0.15, 0.02], [0.06, 0.04, 0.04])
+    a = ask("move the apple near the sponge", scene([apple, sponge], gripper=(0.05, 0.06, 0.05), closed=True))
+    # the first carrying move lifts or goes over the release spot; either way never onto the sponge
+    a2 = ask("move the apple near the sponge", scene([box("apple", [0.05, 0.06, 0.17], [0.06, 0.06, 0.06]), sponge],
+                                                       gripper=(0.05, 0.06, 0.17), closed=True))
+    d = np.linalg.norm(a2.position[:2] - sponge.center[:2])
+    assert 0.05 < d < 0.1 and a2.gripper == 1
+    assert a.gripper == 1
+
+
+def test_ball_is_grasped_below_its_equator_and_carried_low_into_the_gate():
+    # a camera sees a cap of the ball: l ~ w = the diameter, a thin h, a tilted normal
+    ball = Part("soccer ball", [0.0, 0.6, 0.035], [0.052, 0.05, 0.02], [1, 0, 0], [0, -0.6, 0.8], [0, 0.8, 0.6])
+    gate = box("gate", [0.0, 0.85, 0.07], [0.25, 0.06, 0.15])
+    a = ask("move the soccer ball into the gate", scene([ball, gate], gripper=(0.0, 0.6, 0.12)))
+    assert a.gripper == 0 and a.position[2] < 0.026 / 2 + 1e-3  # fingertips below the equator (r = 0.026)
+    held = scene([ball, gate], gripper=(0.0, 0.6, 0.013), closed=True)
+    a = ask("move the soccer ball into the gate", held)
+    assert np.allclose(a.position, [0.0, 0.85 - 0.12, 0.013], atol=1e-3)  # low, in front of the mouth
+    carried = Part("soccer ball", [0.0, 0.73, 0.02], ball.size, ball.longitudinal, ball.normal, ball.binormal)
+    at_mouth = scene([carried, gate], gripper=(0.0, 0.73, 0.013), closed=True)
+    a = ask("move the soccer ball into the gate", at_mouth)
+    assert np.allclose(a.position, [0.0, 0.85 - 0.04, 0.013], atol=1e-3) and a.gripper == 1
+
+
+def test_drawer_open_approaches_from_the_front_pointing_in():
+    cabinet = Part("cabinet", [0.3, 0.0, 0.2], [0.4, 0.4, 0.4], [0, 1, 0], [1, 0, 0], [0, 0, -1])
+    front = Part("drawer front", [0.1, 0.0, 0.15], [0.3, 0.1, 0.02], [0, 1, 0], [1, 0, 0], [0, 0, -1])
+    handle = Part("drawer handle", [0.08, 0.0, 0.15], [0.1, 0.02, 0.02], [0, 1, 0], [1, 0, 0], [0, 0, -1])
+    a = ask("open the drawer", scene([handle, front, cabinet], gripper=(-0.1, 0.0, 0.3)))
+    u = np.array([-1.0, 0.0, 0.0])  # out of the cabinet, toward the robot
+    assert np.allclose(a.position, handle.center + 0.10 * u, atol=1e-3)
+    assert np.allclose(a.longitudinal, -u, atol=1e-3)
+    assert abs(a.binormal @ handle.longitudinal) < 1e-3
+    held = scene([handle, front, cabinet], gripper=tuple(handle.center), closed=True)
+    a = ask("open the drawer", held)
+    assert a.gripper == 1 and (a.position - handle.center) @ u > 0.15  # pulls out along the sliding direction

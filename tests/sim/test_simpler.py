@@ -1,0 +1,36 @@
+"""--variant simpler without SIMPLER's assets (they come from a model hub, never fetched at run time)."""
+
+from __future__ import annotations
+
+import pytest
+
+from rmdata.errors import ConfigError, SimulatorError
+from rmdata.sim.maniskill import simpler
+from rmdata.sim.maniskill.tasks import SIMPLER_TASKS
+from rmdata.sim.tasks import get_task
+
+
+def test_the_three_bridge_tasks_offer_the_variant():
+    assert set(SIMPLER_TASKS) == set(simpler.SIMPLER_SCENES)
+    for name in SIMPLER_TASKS:
+        assert get_task(name).variants == ("procedural", "simpler")
+    assert get_task("lift_can").variants == ("procedural",)
+
+
+@pytest.mark.parametrize("task", SIMPLER_TASKS)
+def test_absent_assets_say_what_is_missing_and_how_to_get_it(tmp_path, monkeypatch, task):
+    monkeypatch.setenv("MS_ASSET_DIR", str(tmp_path))
+    with pytest.raises(SimulatorError) as e:
+        get_task(task).make(variant="simpler")
+    msg = str(e.value)
+    assert "bridge_v2_real2sim" in msg and "widowx250s" in msg and str(tmp_path) in msg
+    assert "download_asset" in msg and "procedural" in msg
+    # with only the robot present, only the scene assets are named
+    (tmp_path / "data" / "robots" / "widowx").mkdir(parents=True)
+    assert simpler.missing_assets() == ["bridge_v2_real2sim"]
+
+
+@pytest.mark.parametrize("task", ["lift_can", "move_near", "open_drawer", "close_drawer"])
+def test_google_robot_tasks_have_no_simpler_scene_in_maniskill3(task):
+    with pytest.raises(ConfigError, match="ManiSkill2"):
+        get_task(task).make(variant="simpler")
