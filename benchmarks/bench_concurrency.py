@@ -7,7 +7,7 @@ is the speed-up over N=1 and its ratio to N (target >= 0.9). A stub with a fixed
 lock-step, the hardest case for a machine with fewer cores than workers: that is what CPU slots are for
 (rmdata.collect.cpu_slots; their wait is the "slot s/rd" column). ``--task stack_cube`` runs the ManiSkill default.
 
-Measured window: from the moment every worker is ready (run_parallel's barrier: no seed is handed out before each
+Measured window: from the moment every worker is ready (the process pool's barrier: no seed is handed out before each
 worker has started its process and built its simulator) to the last episode's result. Start-up is excluded from
 the rate and printed apart. N=1 runs through run_parallel too (one worker process), so all rows share that window;
 for N > 1 it is what run_collect dispatches to.

@@ -162,7 +162,7 @@ class _Worker:
 
 
 class _Pool:
-    """The worker processes and the merged result; the event loop lives in run_parallel."""
+    """The worker processes and their start-up errors; the event loop lives in ProcessPoolExecutor.run."""
 
     def __init__(self, cfg: CollectConfig, wrap_sim: Callable | None):
         self.cfg, self.wrap_sim = cfg, wrap_sim

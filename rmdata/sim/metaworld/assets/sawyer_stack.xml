@@ -3,7 +3,7 @@
   puck replaced by two free 4 cm cubes.
 
   The include paths are MetaWorld's own, relative to its installed assets/sawyer_xyz/ folder (this file is a copy of
-  one that lives there): rmdata.collect.mw_stack resolves them against the installed metaworld package when it loads
+  one that lives there): rmdata.sim.metaworld.stack resolves them against the installed metaworld package when it loads
   this file, so that the table, robot, meshes and textures always come from the metaworld version in use.
 
   The cubes carry an explicit <inertial>: MetaWorld's compiler settings take inertia from geom groups 4-5 only, and a
