@@ -1,20 +1,41 @@
 """Dialogue bookkeeping: the paper's hint-folding rule.
 
 After a successful episode each user hint u_t leaves its user turn and becomes the opening of the next assistant
-turn, so that the kept dialogue reads as the model's own self-talk ("Move over the cube first. <reasoning> ACTION:..").
-The unfolded dialogue is kept beside it.
+turn's reasoning, so that the kept dialogue reads as the model's own self-talk: ``<think>\nMove over the cube first.
+\n<reasoning></think><answer>ACTION: ...</answer>``. The hint goes *inside* ``<think>``, as its first line, so that
+every folded turn keeps the base prompt's ``<think>...</think><answer>...</answer>`` format. The unfolded dialogue is
+kept beside it.
 """
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 
 from rmdata.errors import RmdataError
 from rmdata.records import Message
 
+_THINK_OPEN = re.compile(r"\s*<think>")
+
+
+def fold_into(hint: str, answer: str) -> str:
+    """``answer`` with ``hint`` as the first line of its reasoning: right after its opening ``<think>`` (leading
+    blanks before the tag are dropped), or, for an answer that does not open with ``<think>`` (a teacher that broke
+    the format), before the whole text.
+
+    >>> fold_into("Too low.", "<think>\nRaise it.</think>\n<answer>ACTION: ...</answer>")
+    '<think>\nToo low.\nRaise it.</think>\n<answer>ACTION: ...</answer>'
+    """
+    m = _THINK_OPEN.match(answer)
+    if not m:
+        return f"{hint}\n{answer}"
+    rest = answer[m.end():]
+    return f"<think>\n{hint}\n{rest[1:] if rest.startswith(chr(10)) else rest}"
+
 
 def fold_hints(messages: Sequence[Message]) -> tuple[Message, ...]:
-    """Move every user message's ``hint`` (the trailing text of that message) to the start of the next assistant turn.
+    """Move every user message's ``hint`` (the trailing text of that message) into the next assistant turn, as the
+    first line of its reasoning (``fold_into``).
 
     A hint on the last user message, with no assistant turn after it, is dropped with its user text kept clean.
     """
@@ -33,7 +54,7 @@ def fold_hints(messages: Sequence[Message]) -> tuple[Message, ...]:
                 pending = None
             out.append(Message("user", text))
         elif m.role == "assistant":
-            text = f"{pending}\n{m.text}" if pending else m.text
+            text = fold_into(pending, m.text) if pending else m.text
             out.append(Message("assistant", text))
             pending = None
         else:

@@ -93,8 +93,10 @@ def test_collect_in_the_real_simulator_then_validate_and_info(tmp_path: Path):
     # with a noisy teacher the annotator hints, and the kept dialogues carry the hints as self-talk
     hints = [r.hint for ep in eps for r in ep.rounds if r.hint]
     assert hints
-    opened = [m.text for ep in eps for m in ep.folded if m.role == "assistant" and not m.text.startswith("<think>")]
-    assert len(opened) == len(hints) and all(any(t.startswith(h) for t in opened) for h in hints)
+    assistant = [m.text for ep in eps for m in ep.folded if m.role == "assistant"]
+    assert all(t.startswith("<think>\n") for t in assistant)  # the base prompt's format survives the fold
+    opened = [t for t in assistant if t.split("\n")[1] in hints]  # a hint is the first line of the reasoning
+    assert len(opened) == len(hints) and all(any(t.startswith(f"<think>\n{h}\n") for t in opened) for h in hints)
     for ep in eps:
         assert ep.meta.task == "stack_cube" and ep.meta.env_id == "RmStackCube-v1"
         assert ep.rounds[0].image is not None and ep.rounds[0].image.data[:2] == b"\xff\xd8"  # JPEG

@@ -1,12 +1,14 @@
-"""fold_hints: each user hint leaves its user turn and opens the next assistant turn (the paper's self-talk form)."""
+"""fold_hints: each user hint leaves its user turn and opens the next assistant turn's reasoning (the paper's
+self-talk form), inside its <think>, so that the base prompt's format survives the fold."""
 
 from __future__ import annotations
 
 import copy
+import re
 
 import pytest
 
-from rmdata.dialogue import fold_hints
+from rmdata.dialogue import fold_hints, fold_into
 from rmdata.errors import RmdataError
 from rmdata.records import Message
 
@@ -23,6 +25,13 @@ HINT3 = "Close the gripper now."
 U3_BODY = "Scene information:\ngripper: position [0.100, 0.000, 0.020]; ...\n\nScene observation: <image>"
 U3 = U3_BODY + "\n\n" + HINT3 + "\n"  # trailing blank after the hint
 A3 = "<think>Grasp.</think>\n<answer>ACTION: np.array([0.1, 0, 0.02, 0, 0, -1, 0, 1, 0, 1])</answer>"
+FORMAT = re.compile(r"<think>.*</think>\s*<answer>.*</answer>", re.S)
+
+
+def folded_text(hint: str, answer: str) -> str:
+    """What folding must give, spelled out: the hint as the first line inside <think>."""
+    assert answer.startswith("<think>")
+    return "<think>\n" + hint + "\n" + answer[len("<think>"):]
 
 
 def dialogue():
@@ -36,9 +45,11 @@ def test_three_round_fold():
         Message("user", U1),
         Message("assistant", A1),
         Message("user", U2_BODY),
-        Message("assistant", HINT2 + "\n" + A2),
+        Message("assistant", "<think>\n" + HINT2 + "\nDescend to z = 0.02.</think>\n"
+                             "<answer>ACTION: np.array([0.1, 0, 0.02, 0, 0, -1, 0, 1, 0, 0])</answer>"),
         Message("user", U3_BODY),
-        Message("assistant", HINT3 + "\n" + A3),
+        Message("assistant", "<think>\n" + HINT3 + "\nGrasp.</think>\n"
+                             "<answer>ACTION: np.array([0.1, 0, 0.02, 0, 0, -1, 0, 1, 0, 1])</answer>"),
     )
     assert folded == expected
     assert isinstance(folded, tuple)
@@ -49,8 +60,9 @@ def test_hint_leaves_user_turn_and_opens_next_assistant_turn():
     for k, hint in ((2, HINT2), (4, HINT3)):
         assert hint not in folded[k].text
         assert folded[k].hint is None
-        assert folded[k + 1].text.startswith(hint)
+        assert folded[k + 1].text.startswith("<think>\n" + hint + "\n")  # the reasoning's first line
         assert folded[k + 1].text.count(hint) == 1
+        assert FORMAT.fullmatch(folded[k + 1].text)  # the base prompt's format survives
     # no words are lost: the folded user text plus the hint is the original text, up to blanks at the join
     assert (folded[2].text + "\n\n" + HINT2) == U2
     # images stay where they were
@@ -64,7 +76,7 @@ def test_messages_without_hint_are_unchanged():
     for k in (0, 1):
         assert folded[k] == original[k]
     # the assistant turns keep their own text after the hint
-    assert folded[3].text.endswith(A2) and folded[5].text.endswith(A3)
+    assert folded[3].text == folded_text(HINT2, A2) and folded[5].text == folded_text(HINT3, A3)
 
 
 def test_input_is_not_modified():
@@ -95,20 +107,19 @@ def test_hint_on_final_user_turn_without_reply():
     assert len(folded) == 5
     assert folded[4] == Message("user", U3_BODY)
     assert all(HINT3 not in m.text for m in folded)
-    assert folded[3] == Message("assistant", HINT2 + "\n" + A2)
+    assert folded[3] == Message("assistant", folded_text(HINT2, A2))
 
 
 def test_hint_goes_only_to_the_next_assistant_turn():
     folded = fold_hints(dialogue())
-    assert not folded[1].text.startswith(HINT2)  # not backwards
-    assert not folded[5].text.startswith(HINT2)  # not two turns on
+    assert HINT2 not in folded[1].text  # not backwards
     assert HINT2 not in folded[5].text
 
 
 def test_whole_text_hint_and_blank_hint():
     # a user turn that is only the hint becomes empty
     folded = fold_hints([Message("user", HINT2, hint=HINT2), Message("assistant", A2)])
-    assert folded == (Message("user", ""), Message("assistant", HINT2 + "\n" + A2))
+    assert folded == (Message("user", ""), Message("assistant", folded_text(HINT2, A2)))
     # a blank hint is no hint: the user text stays whole and nothing is prepended
     for blank in ("", "   ", "\n"):
         folded = fold_hints([Message("user", U2_BODY, hint=blank), Message("assistant", A2)])
@@ -117,17 +128,30 @@ def test_whole_text_hint_and_blank_hint():
 
 def test_hint_with_surrounding_blanks_in_field():
     folded = fold_hints([Message("user", U2, hint="  " + HINT2 + "\n"), Message("assistant", A2)])
-    assert folded == (Message("user", U2_BODY), Message("assistant", HINT2 + "\n" + A2))
+    assert folded == (Message("user", U2_BODY), Message("assistant", folded_text(HINT2, A2)))
 
 
 def test_other_roles_pass_through():
     msgs = [Message("system", "You are a robot."), *dialogue()[:4]]
     folded = fold_hints(msgs)
     assert folded[0] == Message("system", "You are a robot.")
-    assert folded[4].text.startswith(HINT2)
+    assert folded[4].text == folded_text(HINT2, A2)
 
 
 def test_hint_is_used_once_even_with_consecutive_assistant_turns():
     folded = fold_hints([Message("user", U2, hint=HINT2), Message("assistant", A2), Message("assistant", A3)])
-    assert folded[1].text == HINT2 + "\n" + A2
+    assert folded[1].text == folded_text(HINT2, A2)
+    assert folded[2].text == A3
     assert folded[2] == Message("assistant", A3)
+
+
+@pytest.mark.parametrize("answer, expected", [
+    ("<think>\nScene.</think>\n<answer>A</answer>", "<think>\nH.\nScene.</think>\n<answer>A</answer>"),
+    ("<think>Scene.</think><answer>A</answer>", "<think>\nH.\nScene.</think><answer>A</answer>"),
+    ("  \n<think>\n\nScene.</think><answer>A</answer>", "<think>\nH.\n\nScene.</think><answer>A</answer>"),
+    # a teacher that broke the format: nothing to keep, the hint opens the turn as before
+    ("ACTION: np.array([0, 0, 0.2, 0, 0, -1, 0, 1, 0, 0])", "H.\nACTION: np.array([0, 0, 0.2, 0, 0, -1, 0, 1, 0, 0])"),
+    ("I think <think>late</think>", "H.\nI think <think>late</think>"),
+])
+def test_the_hint_becomes_the_first_line_of_the_reasoning(answer, expected):
+    assert fold_into("H.", answer) == expected

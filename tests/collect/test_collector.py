@@ -82,8 +82,8 @@ def test_hints_are_folded_into_the_next_assistant_turn():
     assert ep.dialogue[4].text.endswith("Move over the cube first.")
     # ... and the folded dialogue moves it into round 2's assistant turn
     assert "Move over the cube first." not in ep.folded[4].text
-    assert ep.folded[5].text.startswith("Move over the cube first.\n<think>")
-    assert ep.folded[7].text.startswith("We are doing good, continue.\n")
+    assert ep.folded[5].text.startswith("<think>\nMove over the cube first.\n")
+    assert ep.folded[7].text.startswith("<think>\nWe are doing good, continue.\n")
     assert not any(m.hint for m in ep.folded)
 
 

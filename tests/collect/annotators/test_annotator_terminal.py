@@ -93,7 +93,7 @@ def test_redo_and_undo_restore_the_simulator_and_drop_the_undone_rounds():
     assert ep.meta.success and [r.index for r in ep.rounds] == list(range(ep.meta.n_rounds))
     assert [r.hint for r in ep.rounds[:3]] == [None, None, "hint B"]
     assert not any("hint A" in m.text for m in ep.dialogue + ep.folded)
-    assert len(ep.dialogue) == 2 * ep.meta.n_rounds and ep.folded[5].text.startswith("hint B\n")
+    assert len(ep.dialogue) == 2 * ep.meta.n_rounds and ep.folded[5].text.startswith("<think>\nhint B\n")
     assert ep.meta.annotator == {"name": "script", "verdict": "success", "verdict_by": "simulator",
                                  "sim_success": True, "rounds_undone": 3}
 
@@ -374,7 +374,7 @@ def test_a_person_hints_accepts_undoes_redoes_and_quits(tmp_path: Path):
     assert ep.meta.seed == 0 and ep.meta.success and ep.meta.n_rounds == 3
     hint = "Line the gripper up with the handle, then push."
     assert [r.hint for r in ep.rounds] == [None, None, hint]
-    assert ep.folded[5].role == "assistant" and ep.folded[5].text.startswith(hint + "\n")
+    assert ep.folded[5].role == "assistant" and ep.folded[5].text.startswith("<think>\n" + hint + "\n")
     assert not ep.folded[4].text.endswith(hint)
     assert not any("Push the handle straight in." in m.text for m in ep.dialogue + ep.folded)
     assert ep.meta.annotator == {"name": "terminal", "verdict": "success", "verdict_by": "simulator",
