@@ -203,6 +203,10 @@ class Round:
     timings: dict[str, float] = field(default_factory=dict)
     started: float = 0.0  # unix time at which the round began
     feedback: str | None = None  # what the user turn told the teacher about the last move (parse error, unreachable)
+    # The kind of mistake the teacher made in this turn's reasoning, when it knows (the scripted oracle's noise:
+    # see NOISE_KINDS in rmdata.collect.teachers.oracle); None: none made, or none the teacher can tell. Exports can
+    # mask such turns from the loss, audits count them.
+    teacher_mistake: str | None = None
 
 
 IMAGE_MARKER = "<image>"

@@ -105,9 +105,13 @@ def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed:
             raise
         except Exception as e:  # a teacher bug must not take earlier episodes down with it
             raise TeacherError(f"teacher {teacher.name!r} failed in round {r + 1}: {e}") from e
-        call = getattr(teacher, "last_call", None)  # remote teachers: attempts, faults, retry wait, tokens
+        # What the teacher says of its last answer: remote ones attempts, faults, retry wait, tokens; the scripted
+        # oracle the mistake it made on purpose, if any.
+        call = getattr(teacher, "last_call", None)
+        mistake = None
         if isinstance(call, dict):
             tm.update({f"teacher_{k}": float(v) for k, v in call.get("metrics", {}).items()})
+            mistake = call.get("mistake")
         messages.append(Message("assistant", answer))
         t = time.perf_counter()
         try:
@@ -151,7 +155,8 @@ def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed:
             next_hint = None
         rounds.append(Round(index=r, user_text=text, image=image, scene=scene, hint=hint, assistant_text=answer,
                             action=action, parse_error=parse_error, outcome=outcome, timings=tm, started=started,
-                            feedback=feedback if r else None))
+                            feedback=feedback if r else None,
+                            teacher_mistake=str(mistake) if mistake else None))
         if verdict is not None:
             success = verdict == "success"
             failure = "" if success else f"marked failed by the annotator in round {r + 1}"

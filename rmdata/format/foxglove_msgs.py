@@ -224,7 +224,8 @@ def round_times_ns(episode: Episode) -> list[int]:
 
 # ------------------------------------------------------------------------------------------------ rmdata JSON
 # topic -> (schema title stem, properties). Titles carry the schema version, so a reader can tell a future layout
-# from a broken file by name alone. Every property is required (null where a value is absent).
+# from a broken file by name alone. Every property is required (null where a value is absent), except those added
+# within a version (OPTIONAL below): writers always write them, readers take files written before them.
 _STR, _INT, _NUM, _OBJ = {"type": "string"}, {"type": "integer"}, {"type": "number"}, {"type": "object"}
 _OPT_STR, _OPT_OBJ = {"type": ["string", "null"]}, {"type": ["object", "null"]}
 _MSG_LIST = {"type": "array", "items": {"type": "object", "required": ["role", "text", "hint"],
@@ -234,7 +235,8 @@ _IMAGE_DESC = {"type": ["object", "null"], "required": ["format", "width", "heig
 JSON_CHANNELS: dict[str, tuple[str, dict[str, Any]]] = {
     USER: ("UserTurn", {"round": _INT, "text": _STR, "hint": _OPT_STR, "feedback": _OPT_STR, "started": _NUM,
                         "image": _IMAGE_DESC}),
-    ASSISTANT: ("AssistantTurn", {"round": _INT, "text": _STR}),
+    # mistake: the kind of mistake the teacher made in this turn's reasoning, when it says (the scripted oracle's noise)
+    ASSISTANT: ("AssistantTurn", {"round": _INT, "text": _STR, "mistake": _OPT_STR}),
     HINT: ("Hint", {"round": _INT, "hint": _STR}),
     ACTION: ("Action", {"round": _INT, "action": _OPT_OBJ, "parse_error": _OPT_STR}),
     OUTCOME: ("Outcome", {"round": _INT, "outcome": _OPT_OBJ,
@@ -242,6 +244,7 @@ JSON_CHANNELS: dict[str, tuple[str, dict[str, Any]]] = {
     SCENE: ("Scene", {"round": _INT, "scene": {"type": "object", "required": ["parts", "gripper"]}}),
     EPISODE: ("Episode", {"meta": _OBJ, "dialogue": _MSG_LIST, "folded": _MSG_LIST}),
 }
+OPTIONAL: dict[str, set[str]] = {ASSISTANT: {"mistake"}}
 
 
 def schema_name(topic: str) -> str:
@@ -253,7 +256,8 @@ def json_schema(topic: str) -> dict[str, Any]:
     """The JSON schema (draft 2020-12) of an rmdata channel; its title is its schema name."""
     props = JSON_CHANNELS[topic][1]
     return {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": schema_name(topic),
-            "type": "object", "properties": props, "required": list(props)}
+            "type": "object", "properties": props,
+            "required": [k for k in props if k not in OPTIONAL.get(topic, ())]}
 
 
 _VALIDATORS = {t: jsonschema.Draft202012Validator(json_schema(t)) for t in JSON_CHANNELS}
@@ -277,7 +281,7 @@ def round_json(r: Round) -> list[tuple[str, dict[str, Any]]]:
         out.append((HINT, {"round": r.index, "hint": r.hint}))
     out += [
         (SCENE, {"round": r.index, "scene": r.scene.to_dict()}),
-        (ASSISTANT, {"round": r.index, "text": r.assistant_text}),
+        (ASSISTANT, {"round": r.index, "text": r.assistant_text, "mistake": r.teacher_mistake}),
         (ACTION, {"round": r.index, "action": None if r.action is None else r.action.to_dict(),
                   "parse_error": r.parse_error}),
         (OUTCOME, {"round": r.index, "outcome": None if r.outcome is None else r.outcome.to_dict(),
@@ -302,7 +306,7 @@ def round_from_json(msgs: dict[str, dict[str, Any]], image: Image | None) -> Rou
         action=None if act["action"] is None else GoalPose.from_dict(act["action"]), parse_error=act["parse_error"],
         outcome=None if out["outcome"] is None else Outcome.from_dict(out["outcome"]),
         timings={k: float(v) for k, v in out["timings"].items()}, started=float(u["started"]),
-        feedback=u["feedback"],
+        feedback=u["feedback"], teacher_mistake=a.get("mistake"),
     )
 
 

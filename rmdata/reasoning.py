@@ -1,0 +1,90 @@
+"""What a turn says, in forms that the scripted teacher and annotator write and that ``rmdata audit`` reads back.
+
+- The **target line**: the last line of a turn's reasoning states the goal it outputs, in the scene table's own
+  notation, ``Target: position [x, y, z]; longitudinal axis [..]; binormal axis [..]; gripper open|closed.`` The
+  numbers are printed as the ACTION prints them, so a reader (or the audit) can check that the reasoning and the
+  ACTION agree. Other teachers need not write it; the audit then says it found no statement.
+- The **hint kinds**: what a hint is about, from its words ("off in y", "too low", ...). The scripted annotator
+  writes hints of these kinds, the scripted oracle answers each kind, and the audit counts them, so all three read
+  hints one way.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+_NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_VEC = rf"\[\s*({_NUM})\s*,\s*({_NUM})\s*,\s*({_NUM})\s*\]"
+_TARGET_RE = re.compile(
+    rf"^\s*Target:\s*position\s*{_VEC};\s*longitudinal axis\s*{_VEC};\s*binormal axis\s*{_VEC};"
+    r"\s*gripper\s+(open|closed)", re.M)
+
+
+def vec_text(v: Sequence[float]) -> str:
+    """A vector as the reasoning and the scene table print it: three decimals, no negative zero."""
+    return "[" + ", ".join(f"{x:.3f}" for x in np.round(np.asarray(v, float), 3) + 0.0) + "]"
+
+
+def target_line(position, longitudinal, binormal, gripper: int) -> str:
+    return (f"Target: position {vec_text(position)}; longitudinal axis {vec_text(longitudinal)}; "
+            f"binormal axis {vec_text(binormal)}; gripper {'closed' if gripper else 'open'}.")
+
+
+@dataclass(frozen=True)
+class StatedTarget:
+    position: np.ndarray
+    longitudinal: np.ndarray
+    binormal: np.ndarray
+    gripper: int
+
+
+def stated_target(text: str) -> StatedTarget | None:
+    """The last target line of a turn's reasoning (inside ``<think>`` when there is one), or None.
+
+    >>> t = stated_target("<think>...\\nTarget: position [0.1, 0, 0.2]; longitudinal axis [0, 0, -1]; "
+    ...                   "binormal axis [0, 1, 0]; gripper closed.</think>")
+    >>> t.position.tolist(), t.gripper
+    ([0.1, 0.0, 0.2], 1)
+    """
+    think = re.search(r"<think>(.*?)</think>", text, re.S)
+    found = list(_TARGET_RE.finditer(think.group(1) if think else text))
+    if not found:
+        return None
+    g = found[-1].groups()
+    vals = [float(x) for x in g[:9]]
+    return StatedTarget(np.array(vals[0:3]), np.array(vals[3:6]), np.array(vals[6:9]), int(g[9] == "closed"))
+
+
+# What a hint is about, tried in order; each kind is named by the words a hint of that kind must contain.
+HINT_KINDS: tuple[tuple[str, re.Pattern[str]], ...] = (
+    ("off_xy", re.compile(r"\boff in [xy]\b|\bmis-?read\b.*\bcent(?:re|er)\b", re.I)),
+    ("too_low", re.compile(r"\btoo low\b|\bhit the table\b|\bbelow the table\b", re.I)),
+    ("wrong_axis", re.compile(r"\blateral axis\b|\baxis\b.*\bperpendicular\b|\bturn the fingers\b", re.I)),
+    ("early_close", re.compile(r"\btoo early\b|\bclose the gripper only when\b", re.I)),
+    ("unreachable", re.compile(r"\bcould not reach\b|\bunreachable\b", re.I)),
+    ("knocked", re.compile(r"\bknocked\b|\bpushed the\b", re.I)),
+    ("slipped", re.compile(r"\bslipped\b|\bmissed\b", re.I)),
+    ("misplaced", re.compile(r"\bwrong place\b|\bwrong way\b", re.I)),
+    ("praise", re.compile(r"\bdoing good\b|\bcontinue\b|\bgood move\b|\bwell done\b", re.I)),
+)
+GENERIC_KINDS = frozenset({"praise"})
+# Which hint kind names each of the scripted oracle's mistake kinds.
+MISTAKE_HINT = {"off_y": "off_xy", "too_low": "too_low", "wrong_axis": "wrong_axis", "early_close": "early_close"}
+
+
+def hint_kind(hint: str | None) -> str | None:
+    """The kind of a hint (one of HINT_KINDS' names), "other" for a hint of none of them, None for no hint.
+
+    >>> hint_kind("The gripper is off in y by 4 cm."), hint_kind("We are doing good, continue."), hint_kind(None)
+    ('off_xy', 'praise', None)
+    """
+    if not hint or not hint.strip():
+        return None
+    for kind, rx in HINT_KINDS:
+        if rx.search(hint):
+            return kind
+    return "other"
