@@ -1,16 +1,29 @@
-"""The scripted annotator plays the person at the terminal: it watches the outcome (it may use simulator state, as a
-person watching the scene would) and writes short hints like the paper's ("We are doing good, continue",
-"Move over the cube first", "The cube was knocked over because the gripper is too low").
+"""The scripted annotator plays the person at the terminal: it reads the teacher's reasoning against the scene table
+(as a person does: "you read the cube's y as 0.010, the table says -0.025"), watches the outcome (it may use
+simulator state, as a person watching the scene would) and writes short hints like the paper's ("Move over the
+cube first", "The cube was knocked over because the gripper is too low"), naming the actual problem with its
+numbers. Praise ("We are doing good, continue") only follows a move with nothing to correct, and not every one.
+
+Every hint is of one of ``rmdata.reasoning.HINT_KINDS``, so that the oracle and the audit read it as meant.
 """
 
 from __future__ import annotations
 
 import random
+import re
 
 import numpy as np
 
 from rmdata.collect.annotators.base import RoundContext
 from rmdata.instruction import plan_from_instruction
+
+MISREAD = 0.015  # m: a stated centre or height this far from the table's is a misreading worth a hint
+MISREAD_AXIS_DEG = 30.0
+_NUM = r"[-+]?\d*\.?\d+"
+_VEC = rf"\[\s*({_NUM}),\s*({_NUM}),\s*({_NUM})\s*\]"
+_STATED_PART = re.compile(rf"^The (.+?) is centred at {_VEC} with size \(l, w, h\) {_VEC}; its longitudinal axis is "
+                          rf"{_VEC}", re.M)
+_STATED_GRIPPER = re.compile(rf"^The gripper is at {_VEC}", re.M)
 
 
 def _tilt_deg(q_wxyz) -> float:
@@ -26,7 +39,7 @@ class ScriptedAnnotator:
 
     name = "scripted"
 
-    def __init__(self, seed: int = 0, encourage: float = 0.25):
+    def __init__(self, seed: int = 0, encourage: float = 0.15):
         self.seed = seed
         self._rng = random.Random(seed)
         self.encourage = encourage
@@ -40,6 +53,9 @@ class ScriptedAnnotator:
     def hint(self, ctx: RoundContext) -> str | None:
         if ctx.parse_error or ctx.action is None or ctx.outcome is None or ctx.outcome.success:
             return None  # parse failures get automatic feedback; a finished task needs no hint
+        misread = self._reading_hint(ctx)
+        if misread:
+            return misread
         kind = _plan_kind(ctx.instruction)
         if kind in ("open", "close"):
             h = self._drawer_hint(ctx, opening=kind == "open")
@@ -51,8 +67,47 @@ class ScriptedAnnotator:
             return h
         if ctx.outcome.status == "unreachable":
             return "The gripper could not reach that pose. Choose a pose it can reach."
-        if self._rng.random() < self.encourage:
+        if ctx.outcome.status == "reached" and self._rng.random() < self.encourage:
             return "We are doing good, continue."
+        return None
+
+    @staticmethod
+    def _reading_hint(ctx: RoundContext) -> str | None:
+        """What the reasoning misread, against the table it was given: a part's centre, its axis, the gripper's
+        height. Only for reasoning that states what it read (the scripted oracle's lines); else nothing."""
+        text = ctx.assistant_text
+        table = {p.name: p for p in ctx.scene.parts}
+        main = ctx.main_part
+        for m in _STATED_PART.finditer(text):
+            name = m.group(1)
+            if name not in table or (main and name != main):
+                continue
+            part = table[name]
+            stated = np.array([float(x) for x in m.groups()[1:4]])
+            axis = np.array([float(x) for x in m.groups()[7:10]])
+            off = stated - part.center
+            if abs(off[1]) > MISREAD or abs(off[0]) > MISREAD:
+                k = 1 if abs(off[1]) >= abs(off[0]) else 0
+                xy = "xy"[k]
+                return (f"The gripper is off in {xy} by {abs(off[k]) * 100:.1f} cm: you read the {name}'s centre "
+                        f"{xy} as {stated[k]:.3f}, the table gives {part.center[k]:.3f}.")
+            if off[2] < -MISREAD:
+                return (f"That is too low: you read the {name}'s centre at z = {stated[2]:.3f}, the table gives "
+                        f"z = {part.center[2]:.3f}, {abs(off[2]) * 100:.1f} cm higher.")
+            cos = abs(float(axis @ part.longitudinal)) / max(1e-9, float(np.linalg.norm(axis)))
+            if np.degrees(np.arccos(np.clip(cos, 0.0, 1.0))) > MISREAD_AXIS_DEG:
+                return (f"Turn the fingers: the {name}'s longitudinal axis is "
+                        f"[{', '.join(f'{x:.3f}' for x in part.longitudinal)}], not the one you used; the gripper's "
+                        "lateral axis must be perpendicular to it.")
+        g = _STATED_GRIPPER.search(text)
+        a = ctx.action
+        if g and a is not None and a.gripper == 1 and not ctx.scene.gripper.closed:
+            stated_z = float(g.group(3))
+            true_z = float(ctx.scene.gripper.position[2])
+            if abs(stated_z - true_z) > MISREAD:
+                what = f"the {main}" if main else "the part"
+                return (f"You closed the gripper too early: it is at z = {true_z:.3f}, not {stated_z:.3f}. Close the "
+                        f"gripper only when the fingers are around {what}.")
         return None
 
     @staticmethod

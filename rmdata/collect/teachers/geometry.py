@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from rmdata.reasoning import vec_text
 from rmdata.records import Part, SceneInfo
 
 DOWN = np.array([0.0, 0.0, -1.0])
@@ -22,10 +23,10 @@ GRASP_DEPTH = 0.03  # m the fingertips go below a tall part's top (the palm is ~
 # m: the gripper counts as over a part within this. Generous on purpose: once the gripper hangs over a part it hides
 # part of it from the camera, and the part's centre estimate shifts by a centimetre or more.
 ALIGN_XY = 0.02
+TABLE_MARGIN = 0.005  # m: no goal ever puts the fingertips lower than this above the table top (z = 0)
+GRASP_TOLERANCE_DEG = 10.0  # the base prompt's grasp rule (lateral axis perpendicular to the part) within this
 
 
-def vec_text(a) -> str:
-    return "[" + ", ".join(f"{x:.3f}" for x in np.round(np.asarray(a, float), 3) + 0.0) + "]"
 
 
 def action_line(p, l, b, g: int) -> str:
@@ -123,3 +124,31 @@ def find_part(scene: SceneInfo, obj: str, prefer: tuple[str, ...]) -> Part:
 
 GRASP_PARTS = ("handle", "body", "")
 TARGET_PARTS = ("", "body", "top")
+
+
+def _sign_free_deg(a: np.ndarray, b: np.ndarray) -> float:
+    """Angle between two directions whose sign does not matter (the two fingers are alike)."""
+    na, nb = np.linalg.norm(a), np.linalg.norm(b)
+    if na < 1e-9 or nb < 1e-9:
+        return 90.0
+    return float(np.degrees(np.arccos(np.clip(abs(float(a @ b)) / (na * nb), 0.0, 1.0))))
+
+
+def binormal_fit(p: Part, current: np.ndarray, derived: np.ndarray) -> tuple[bool, float, str]:
+    """Does the gripper's current binormal still grasp ``p`` as the base prompt asks (within
+    GRASP_TOLERANCE_DEG of ``derived``, or of an axis equivalent to it), and why, in words for the reasoning."""
+    if is_round(p):
+        horizontal = abs(float(current[2])) < np.sin(np.radians(GRASP_TOLERANCE_DEG))
+        return horizontal, 0.0, (f"the {p.name} is round, so any horizontal lateral axis closes across it; the "
+                                 f"current one, {vec_text(current)}, is horizontal")
+    if float(p.size.max()) < 1.3 * float(p.size.min()):
+        turned = np.array([-derived[1], derived[0], 0.0])
+        angle = min(_sign_free_deg(current, derived), _sign_free_deg(current, turned))
+        return angle <= GRASP_TOLERANCE_DEG, angle, (
+            f"the {p.name} is nearly cubic, so its horizontal face axes are equivalent; the current binormal "
+            f"{vec_text(current)} is {angle:.0f} degrees from the nearest of them, so the fingers still close across "
+            "two opposite faces")
+    angle = _sign_free_deg(current, derived)
+    return angle <= GRASP_TOLERANCE_DEG, angle, (
+        f"the current binormal {vec_text(current)} is {angle:.0f} degrees from {vec_text(derived)}, so it is still "
+        f"perpendicular to the {p.name}'s longitudinal axis within {GRASP_TOLERANCE_DEG:.0f} degrees")

@@ -4,8 +4,12 @@ conversation only — never from simulator state — so that its dialogues are v
 It is reactive: every round it reads the *latest* scene table, works out which step of the plan the scene is in
 (gripper open/closed, part held or not, part over the target or not) and answers the next goal pose, with its
 reasoning written in the paper's style (scene analysis, step plan, axis derivation, collision offsets, the ACTION line,
-what to do next under each outcome). A noise option makes it err as real teachers do (too low, off in y, wrong
-axis), so that the annotator's hints matter.
+what to do next under each outcome), and it ends its reasoning with the target line (``rmdata.reasoning``): the
+numbers it outputs, as the ACTION prints them. It reads the hint and the feedback of the last user turn and answers
+them (quoting what they name), and never asks again for a pose just reported unreachable.
+
+A noise option makes it err as real teachers do, *in the reasoning* (``noise.py``: a misread coordinate, a wrong
+axis, a close too early), so that the annotator's hints matter; ``last_call["mistake"]`` says which, per answer.
 """
 
 from __future__ import annotations
@@ -16,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rmdata.action import parse_action
+from rmdata.collect.teachers import noise
 from rmdata.collect.teachers.geometry import (
     ALIGN_XY,
     DOWN,
@@ -26,9 +32,11 @@ from rmdata.collect.teachers.geometry import (
     NEAR_MAX,
     PLACE_CLEARANCE,
     PREGRASP_CLEARANCE,
+    TABLE_MARGIN,
     TARGET_PARTS,
     TRANSPORT_CLEARANCE,
     action_line,
+    binormal_fit,
     find_part,
     footprint,
     grasp_binormal,
@@ -38,11 +46,15 @@ from rmdata.collect.teachers.geometry import (
     vec_text,
 )
 from rmdata.collect.teachers.oracle_contact import contact_step
+from rmdata.errors import ActionParseError
 from rmdata.instruction import Plan, plan_from_instruction
 from rmdata.prompt import parse_scene_text
-from rmdata.records import Conversation, Part, SceneInfo
+from rmdata.reasoning import hint_kind, target_line
+from rmdata.records import Conversation, GoalPose, Part, SceneInfo
 
-NOISE_KINDS = ("too_low", "off_y", "wrong_axis")
+NOISE_KINDS = noise.NOISE_KINDS
+UNREACHABLE_FEEDBACK = "The last move did not reach its target"  # how the loop's feedback line starts
+RETRY_RAISE = 0.03  # m: a pose reported unreachable is asked for again this much higher, never unchanged
 
 _TASK_RE = re.compile(r"The task:\s*(.+?)\.?\s*$", re.M)
 
@@ -59,6 +71,7 @@ class ScriptedTeacher:
         self.seed = seed
         self._rng = random.Random(seed)
         self._erred_last = False
+        self.last_call: dict | None = None
 
     def begin_episode(self, episode_seed: int) -> None:
         # One stream per episode, so an episode's mistakes do not depend on which episodes ran before it (resume).
@@ -80,12 +93,55 @@ class ScriptedTeacher:
         if scene is None:
             raise ValueError("the last user turn holds no scene information")
         plan = plan_from_instruction(instruction)
-        hinted = bool(users[-1].hint)
+        turn = Turn(hint=users[-1].hint, last_action=_last_action(conversation),
+                    unreachable=tuple(_unreachable_actions(conversation)))
+        answer = _Solver(plan, instruction, scene, turn).answer()
         mistake = None
-        if self.noise and not hinted and not self._erred_last and self._rng.random() < self.noise:
-            mistake = self._rng.choice(NOISE_KINDS)
+        # Never right after a hint (the hint is answered) nor twice in a row (the annotator gets to name each one).
+        if self.noise and not turn.hint and not self._erred_last and self._rng.random() < self.noise:
+            kind = noise.choose(self._rng, plan, scene)
+            if kind is not None:
+                wrong = _Solver(plan, instruction, noise.misread(kind, plan, scene, self._rng), turn).answer()
+                if _action_of(wrong) != _action_of(answer):  # a misreading that changes nothing is no mistake
+                    answer, mistake = wrong, kind
         self._erred_last = mistake is not None
-        return _Solver(plan, instruction, scene, mistake, hinted).answer()
+        self.last_call = {"mistake": mistake}
+        return answer
+
+
+@dataclass(frozen=True)
+class Turn:
+    """What the conversation says besides the scene: the last user turn's hint, the last ACTION, and the ACTIONs
+    reported unreachable (none of them is asked for again)."""
+
+    hint: str | None = None
+    last_action: GoalPose | None = None
+    unreachable: tuple[GoalPose, ...] = ()  # every earlier ACTION the loop reported it could not reach
+
+
+def _last_action(conversation: Conversation) -> GoalPose | None:
+    answers = [m for m in conversation.messages if m.role == "assistant"]
+    if not answers:
+        return None
+    try:
+        return parse_action(answers[-1].text)
+    except ActionParseError:
+        return None
+
+
+def _unreachable_actions(conversation: Conversation):
+    """The ACTIONs whose next user turn says the move did not reach its target."""
+    msgs = conversation.messages
+    for prev, nxt in zip(msgs, msgs[1:], strict=False):
+        if prev.role == "assistant" and nxt.role == "user" and UNREACHABLE_FEEDBACK in nxt.text:
+            try:
+                yield parse_action(prev.text)
+            except ActionParseError:
+                continue
+
+
+def _action_of(answer: str) -> str:
+    return answer[answer.index("ACTION:"):]
 
 
 @dataclass(frozen=True)
@@ -109,8 +165,8 @@ PLAN_TEXT = {
 class _Solver:
     """One round's reasoning. Keeps the text in the order the paper's examples use."""
 
-    def __init__(self, plan: Plan, instruction: str, scene: SceneInfo, mistake: str | None, hinted: bool):
-        self.plan, self.instruction, self.scene, self.mistake, self.hinted = plan, instruction, scene, mistake, hinted
+    def __init__(self, plan: Plan, instruction: str, scene: SceneInfo, turn: Turn):
+        self.plan, self.instruction, self.scene, self.turn = plan, instruction, scene, turn
         self.lines: list[str] = []
 
     def say(self, s: str) -> None:
@@ -125,27 +181,60 @@ class _Solver:
                      f"and its normal axis is {vec_text(p.normal)}.")
         self.say(f"The gripper is at {vec_text(g.position)}, pointing along {vec_text(g.longitudinal)}, "
                  f"and it is {'closed' if g.closed else 'open'}.")
-        if self.hinted:
-            self.say("I take that into account and re-check where the gripper and the parts are now.")
+        if self.turn.hint:
+            self.say(self.reaction(self.turn.hint))
         if self.plan.kind in ("open", "close", "push"):
             p, l, b, grip, nxt = contact_step(self)
         else:
             self.say("Plan: " + PLAN_TEXT[self.plan.kind].format(src=self.plan.source, dst=self.plan.target))
             p, l, b, grip, nxt = self.step()
-        p, b = self.apply_mistake(p, b, grip)
-        think = "\n".join(self.lines + [f"Next: {nxt}"])
+        p = np.array(p, dtype=float)
+        if p[2] < TABLE_MARGIN:
+            self.say(f"That would put the fingertips at z = {p[2]:.3f}, into the table; I keep them "
+                     f"{TABLE_MARGIN:.3f} m above it: z = {TABLE_MARGIN:.3f}.")
+            p[2] = TABLE_MARGIN
+        def refused(q: np.ndarray) -> bool:
+            return any(int(a.gripper) == grip and float(np.abs(np.round(q, 3) - np.round(a.position, 3)).max())
+                       < 0.0015 for a in self.turn.unreachable)
+
+        if refused(p):
+            asked = p.copy()
+            while refused(p):
+                p[2] += RETRY_RAISE
+            self.say(f"An earlier move asked for {vec_text(asked)} and did not reach it, so I do not ask for it "
+                     f"again: I aim {p[2] - asked[2]:.2f} m higher, at z = {p[2]:.3f}, where the arm has more room.")
+        think = "\n".join(self.lines + [target_line(p, l, b, grip), f"Next: {nxt}"])
         return f"<think>\n{think}\n</think>\n<answer>\n{action_line(p, l, b, grip)}\n</answer>"
 
-    def apply_mistake(self, p: np.ndarray, b: np.ndarray, grip: int) -> tuple[np.ndarray, np.ndarray]:
-        # Mistakes are made silently, as a real teacher's are: the reasoning stays confident.
-        p = np.array(p, dtype=float)
-        if self.mistake == "too_low":
-            p[2] -= 0.035
-        elif self.mistake == "off_y":
-            p[1] += 0.035
-        elif self.mistake == "wrong_axis" and not self.scene.gripper.closed:
-            b = np.array([b[1], -b[0], 0.0]) if abs(b[2]) < 0.5 else b
-        return p, b
+    def reaction(self, hint: str) -> str:
+        """The hint, quoted, and what it changes: the quantity it names, re-read from the table."""
+        quoted = f'The hint says: "{hint.strip()}"'
+        kind = hint_kind(hint)
+        try:
+            src = find_part(self.scene, self.plan.source, ("handle",) + GRASP_PARTS)
+        except ValueError:
+            src = None
+        if kind == "praise":
+            return f"{quoted} The last move did what I meant, so I go on with the plan."
+        if src is None:
+            return f"{quoted} I re-check where the gripper and the parts are now."
+        if kind == "off_xy":
+            return (f"{quoted} I re-read the {src.name}'s centre from the table: it is at {vec_text(src.center)}, "
+                    f"x = {src.center[0]:.3f} and y = {src.center[1]:.3f}, and I aim at that.")
+        if kind == "too_low":
+            top = float(src.center[2] + height_of(src) / 2)
+            return (f"{quoted} I re-read the heights: the {src.name}'s centre is at z = {src.center[2]:.3f} and its "
+                    f"top at about z = {top:.3f}; the table is z = 0, and every goal stays above it.")
+        if kind == "wrong_axis":
+            return (f"{quoted} The {src.name}'s longitudinal axis is {vec_text(src.longitudinal)}: the lateral "
+                    "(binormal) axis must be perpendicular to it, so that the fingers close across the part.")
+        if kind == "early_close":
+            return (f"{quoted} The gripper is at z = {self.scene.gripper.position[2]:.3f}; it closes only once the "
+                    f"fingertips are at the grasp height around the {src.name}.")
+        if kind == "unreachable":
+            return f"{quoted} I choose a pose the arm can reach, not the one it could not."
+        return (f"{quoted} I re-check the {src.name} in the table: it is centred at {vec_text(src.center)}, its "
+                f"longitudinal axis {vec_text(src.longitudinal)}.")
 
     # ------------------------------------------------------------------ pick-and-place plans
     def release_for(self, src: Part, h_src: float) -> tuple[Release, bool]:
@@ -208,18 +297,33 @@ class _Solver:
                  f"lateral (binormal) axis must be perpendicular to the {src.name}'s longitudinal axis: {why}.")
         dxy = float(np.linalg.norm(gp[:2] - src.center[:2]))
         pre_z = top + PREGRASP_CLEARANCE
+        kept, angle, kept_why = binormal_fit(src, g.binormal, b)
+        last = self.turn.last_action
+        if not kept and last is not None and binormal_fit(src, last.binormal, b)[0]:
+            # The last move asked for this grasp axis and the gripper still has its old one: it cannot turn (an arm
+            # whose gripper orientation is fixed). Asking again would never end; grasp with the orientation it has.
+            kept, kept_why = True, (f"the last move asked for the binormal {vec_text(last.binormal)} and the gripper "
+                                    f"kept {vec_text(g.binormal)}, so its orientation is fixed here; I grasp with it")
         if dxy <= ALIGN_XY and abs(gp[2] - grasp_z) < 0.012:
+            if not kept:  # turning while closing would be two steps in one: turn first, in place
+                self.say(f"Current step 3: the gripper is around the {src.name} at grasp height, but its binormal "
+                         f"{vec_text(g.binormal)} is {angle:.0f} degrees off the grasp axis {vec_text(b)}. Before "
+                         "closing I turn it there without moving, the gripper still open.")
+                return gp, DOWN, b, 0, "then close the gripper."
             self.say(f"Current step 3: the gripper is around the {src.name} at grasp height "
-                     f"({dxy * 100:.1f} cm off centre), so I close it without moving.")
+                     f"({dxy * 100:.1f} cm off centre), so I close it without moving, keeping the orientation: "
+                     f"{kept_why}.")
             return gp, g.longitudinal, g.binormal, 1, (
                 f"if the {src.name} is held, lift it; if the grasp missed, open the gripper and approach again.")
         if dxy <= ALIGN_XY and gp[2] > grasp_z:
+            turn = (f"keeping the orientation ({kept_why})" if kept else
+                    f"turning the binormal from {vec_text(g.binormal)} to {vec_text(b)} ({angle:.0f} degrees off)")
             self.say(f"Current step 2: the gripper is above the {src.name} ({dxy * 100:.1f} cm off centre; the gripper "
-                     f"hides part of it, so its centre estimate is rough now), "
-                     f"so I lower it straight down to the grasp "
-                     f"height z = {grasp_z:.3f}, keeping the orientation, and keep the gripper open.")
-            return np.array([gp[0], gp[1], grasp_z]), g.longitudinal, g.binormal, 0, (
-                f"if the fingers surround the {src.name}, close the gripper; if it was pushed, move above it again.")
+                     f"hides part of it, so its centre estimate is rough now), so I lower it straight down to the "
+                     f"grasp height z = {grasp_z:.3f}, {turn}, and keep the gripper open.")
+            return (np.array([gp[0], gp[1], grasp_z]), g.longitudinal if kept else DOWN, g.binormal if kept else b,
+                    0, f"if the fingers surround the {src.name}, close the gripper; if it was pushed, move above it "
+                       "again.")
         if gp[2] < top + 0.04:
             self.say(f"The gripper is low ({gp[2]:.3f} m) and not above the {src.name}: moving sideways now could "
                      f"knock it over. I first move straight up to z = {pre_z:.3f}.")

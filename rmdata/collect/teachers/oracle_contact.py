@@ -50,12 +50,17 @@ def _drawer(solver, opening: bool):
     # The drawer slides along the cabinet's front normal: from the cabinet's centre out through the drawer front.
     ref = cabinet.center if cabinet is not None else front.center - 0.1 * _horizontal(front.normal)
     u = _horizontal(front.center - ref)
-    bar = _horizontal(handle.longitudinal, fallback=(0.0, 1.0, 0.0))
+    # The bar as it stands: a vertical bar (ManiSkill's cabinet) is grasped with the fingers closing across it,
+    # horizontally; a horizontal one (MetaWorld's) with them closing vertically. Either way perpendicular to it.
+    bar = handle.longitudinal / np.linalg.norm(handle.longitudinal)
     l = -u  # pointing into the cabinet
     b = np.cross(l, bar)
     b = b / np.linalg.norm(b) if np.linalg.norm(b) > 0.5 else UP.copy()
-    if b @ (g.binormal if g.binormal is not None else UP) < 0:
-        b = -b  # the fingers are alike: turn the least
+    # The fingers are alike: of b and -b take the one nearer the current binormal (the least turn). When both are a
+    # quarter turn away, the choice is the arm's: from its start the hand reaches the roll with b down, not b up.
+    nearer = g.binormal if abs(float(b @ g.binormal)) > 0.3 else -UP
+    if b @ nearer < 0:
+        b = -b
     solver.say(f"The drawer slides along {vec_text(u)} (from the cabinet's centre out through the drawer front). "
                f"The handle bar runs along {vec_text(bar)}.")
     solver.say(f"Axes: to reach the handle from the front the gripper longitudinal axis points into the cabinet, "

@@ -1,0 +1,83 @@
+"""The scripted oracle's mistakes, made the way a model makes them: *in the reasoning*. Each kind is a misreading
+of the scene table that the oracle then reasons from faithfully, so its text computes exactly the wrong value it
+outputs, and a reader (the annotator, a person) can find the mistake by comparing the reasoning with the table:
+
+- ``off_y``: it misreads the manipulated part's centre y by 3.5 cm;
+- ``too_low``: it misreads the part's centre 3 cm lower than the table says (its grasp and clearances come out low);
+- ``wrong_axis``: it takes the part's binormal for its longitudinal axis (the fingers then close along the part);
+- ``early_close``: it misreads the gripper's height as the grasp height, and closes while still above the part.
+
+A kind that would change nothing in a given round (a wrong axis on a cube, an early close with nothing below)
+is not offered there; ``ScriptedTeacher`` also checks that the misread answer differs from the true one.
+"""
+
+from __future__ import annotations
+
+import random
+from dataclasses import replace
+
+import numpy as np
+
+from rmdata.collect.teachers.geometry import ALIGN_XY, GRASP_PARTS, find_part, grasp_height
+from rmdata.instruction import Plan
+from rmdata.records import Part, SceneInfo
+
+NOISE_KINDS = ("too_low", "off_y", "wrong_axis", "early_close")
+MISREAD_Y = 0.035  # m
+MISREAD_Z = 0.03  # m
+
+
+def _elongated(p: Part) -> bool:
+    return float(p.size.max()) >= 1.3 * float(p.size.min())
+
+
+def applicable(kind: str, scene: SceneInfo, part: Part) -> bool:
+    g = scene.gripper
+    if kind == "wrong_axis":
+        return _elongated(part) and not g.closed
+    if kind == "early_close":
+        grasp_z, _ = grasp_height(part)
+        over = float(np.linalg.norm(g.position[:2] - part.center[:2])) <= ALIGN_XY
+        return not g.closed and over and g.position[2] > grasp_z + 0.03
+    return True
+
+
+def manipulated_part(plan: Plan, scene: SceneInfo) -> Part | None:
+    try:
+        return find_part(scene, plan.source, ("handle",) + GRASP_PARTS)
+    except ValueError:
+        return None
+
+
+def choose(rng: random.Random, plan: Plan, scene: SceneInfo) -> str | None:
+    part = manipulated_part(plan, scene)
+    if part is None:
+        return None
+    kinds = [k for k in NOISE_KINDS if applicable(k, scene, part)]
+    return rng.choice(kinds) if kinds else None
+
+
+def misread(kind: str, plan: Plan, scene: SceneInfo, rng: random.Random) -> SceneInfo:
+    """The scene as the oracle misreads it when it makes mistake ``kind``."""
+    part = manipulated_part(plan, scene)
+    if part is None:
+        return scene
+    if kind == "early_close":
+        grasp_z, _ = grasp_height(part)
+        pos = scene.gripper.position.copy()
+        pos[2] = grasp_z
+        return replace(scene, gripper=replace(scene.gripper, position=pos))
+    if kind == "off_y":
+        c = part.center.copy()
+        c[1] += MISREAD_Y * rng.choice((-1.0, 1.0))
+        wrong = replace(part, center=c)
+    elif kind == "too_low":
+        c = part.center.copy()
+        c[2] -= MISREAD_Z
+        wrong = replace(part, center=c)
+    elif kind == "wrong_axis":
+        wrong = replace(part, longitudinal=part.binormal.copy(), binormal=part.longitudinal.copy(),
+                        size=np.array([part.size[1], part.size[0], part.size[2]]))
+    else:
+        raise ValueError(f"unknown mistake kind {kind!r}")
+    return replace(scene, parts=tuple(wrong if p is part else p for p in scene.parts))
