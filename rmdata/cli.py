@@ -8,11 +8,48 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from rmdata.errors import RmdataError
 from rmdata.version import __version__
 
+if TYPE_CHECKING:
+    from rmdata.format.audit import AuditReport
+
 EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
+
+AUDIT_HELP = """\
+A data-quality report over the episodes of a dataset folder. Each check is a row with the value it measured, its
+threshold and a verdict: PASS, WARN, INFO (informs only) or n/a (nothing to measure). Exit code 0 when no row
+warns, 1 when one does, 2 when the path is not a dataset folder. Files that do not load are listed and skipped.
+
+  files                 share of episode files that load (threshold 100 %)
+  format                share of folded assistant turns that are <think>...</think> then <answer>...</answer>,
+                        only whitespace outside (100 %; `rmdata validate --strict` lists the ones that are not)
+  target                ACTIONs whose reasoning's "Target: position [..]; ..." line disagrees: position > 1 mm
+                        per coordinate (+0.5 mm for the printed decimals), an axis > 2 deg, or the gripper (0);
+                        turns with no target line are counted, not judged
+  below_table           ACTIONs with z < 0: the table top is z = 0 in every task's world frame (0)
+  grasp_axis            grasps (close while the scene's gripper is open) of an elongated part (the nearest in xy
+                        within 5 cm, longest side >= 1.3 x shortest) whose binormal is more than 10 deg from
+                        perpendicular to the part's longitudinal axis (0)
+  standalone            ACTIONs that open or close the gripper and also move it more than 1 cm: the base prompt
+                        makes opening/closing a standalone step (0)
+  axis_jumps            share of part pairs in consecutive rounds where the part stayed put (< 5 mm) but its
+                        longitudinal axis turned more than 60 deg, sign-free (<= 0.5 %); the detail counts
+                        the elongated parts apart (a cube's axes are not determined)
+  size_jumps            share of the same pairs whose size changed more than 5 mm (<= 5 %)
+  generic_hints         share of hints that are generic praise; the detail lists every hint kind (<= 20 %)
+  mistake_named         share of recorded teacher mistakes whose next hint names the mistake (>= 90 %)
+  praise_after_mistake  recorded mistakes answered with generic praise (0)
+  unhinted_mistakes     recorded mistakes followed by no hint at all (informs)
+  repeat_after_failure  rounds that did not reach their goal followed by the same ACTION (1 mm, same gripper) (0)
+  templates             reasoning sentences with numbers as # and vectors as [#]: distinct templates, and how
+                        many cover half the sentences; warns when the top 10 cover more than 50 % (judged from
+                        200 sentences on)
+  image_mentions        share of turns whose reasoning refers to the image ("I can see", "occluded"...) (informs)
+
+A short table per task follows: episodes, rounds, success share, rounds with a recorded teacher mistake."""
 
 
 def _collect(args: argparse.Namespace) -> int:
@@ -49,7 +86,17 @@ def _validate(args: argparse.Namespace) -> int:
         print(f"{f}: unfinished episode (a collector was stopped while writing it); ignored")
     n_bad = len({f for f, _ in report.problems if f != str(path)})
     print(f"{report.files_checked} file(s) checked, {report.valid} valid, {n_bad} with problems")
-    if report.ok:
+    broken = []
+    if args.strict:
+        from rmdata.format.audit import strict_format_problems
+
+        broken = strict_format_problems(path)
+        for v in broken:
+            where = f"assistant turn {v.turn}" + (f" (round {v.round_index})" if v.round_index is not None else "")
+            print(f"{v.file}: {where} breaks the <think>...</think><answer>...</answer> format: {v.problem}")
+        print(f"strict: {len(broken)} folded assistant turn(s) in {len({v.file for v in broken})} file(s) "
+              "break the format")
+    if report.ok and not broken:
         return EXIT_OK
     if path.is_file() and report.unreadable:
         return EXIT_USAGE  # not an episode file at all
@@ -76,6 +123,55 @@ def _info(args: argparse.Namespace) -> int:
     for problem in s["unreadable"]:
         print(f"unreadable {problem}")
     return EXIT_FAIL if s["unreadable"] else EXIT_OK
+
+
+def _audit(args: argparse.Namespace) -> int:
+    from rmdata.format.audit import AuditConfig, run_audit
+
+    path = Path(args.path)
+    if not path.is_dir():
+        what = "does not exist" if not path.exists() else "is a file, not a dataset folder (try `rmdata validate`)"
+        print(f"rmdata audit: {path} {what}", file=sys.stderr)
+        return EXIT_USAGE
+    cfg = AuditConfig(path=path, include_failed=args.include_failed, json=args.json, progress=not args.no_progress)
+    report = run_audit(cfg)
+    if cfg.json:
+        print(report.to_json())
+    else:
+        _print_audit(report)
+    return report.exit_code
+
+
+def _print_audit(report: AuditReport) -> None:
+    from rich.console import Console
+    from rich.table import Table
+    from rich.text import Text
+
+    styles = {"PASS": "green", "WARN": "bold yellow", "INFO": "cyan", "n/a": "dim"}
+    console = Console(width=max(120, Console().width))
+    table = Table(title=f"rmdata audit {report.path}: {report.episodes} episodes, {report.rounds} rounds "
+                        f"in {report.files} files")
+    for col in ("check", "value", "threshold", "verdict", "detail"):
+        table.add_column(col, overflow="fold")
+    for c in report.checks:
+        # Text, not markup: values and details quote data ("[#]", part names) that rich would read as tags.
+        table.add_row(Text(f"{c.key}: {c.title}"), Text(c.value), Text(c.threshold),
+                      Text(c.verdict, style=styles.get(c.verdict, "")), Text(c.detail))
+    console.print(table)
+    if report.tasks:
+        tasks = Table(title="per task")
+        for col in ("task", "episodes", "rounds", "success", "teacher mistakes"):
+            tasks.add_column(col, justify="left" if col == "task" else "right")
+        for t in report.tasks:
+            tasks.add_row(Text(t.task), str(t.episodes), str(t.rounds), f"{100 * t.success_share:.1f} %",
+                          str(t.teacher_mistakes))
+        console.print(tasks)
+    for c in report.checks:
+        if c.verdict == "WARN" and c.examples:
+            console.print(Text(f"{c.key}:", style="bold"))
+            for e in c.examples:
+                console.print(Text(f"  {e}"))
+    console.print(Text.assemble("verdict: ", (report.verdict, styles[report.verdict])))
 
 
 def _tasks(args: argparse.Namespace) -> int:
@@ -159,7 +255,20 @@ def build_parser() -> argparse.ArgumentParser:
 
     v = sub.add_parser("validate", help="check episode files; exit 0 valid, 1 problems (listed), 2 unreadable/usage")
     v.add_argument("path", help="a dataset folder or one .mcap file")
+    v.add_argument("--strict", action="store_true",
+                   help="also fail (exit 1) when a folded assistant turn (the hint folded in, as a model trains on "
+                        "it) is not the base prompt's <think>...</think> then <answer>...</answer> with nothing "
+                        "else outside; lists each such file and turn (the `format` check of `rmdata audit`)")
     v.set_defaults(func=_validate)
+
+    a = sub.add_parser("audit", help="data-quality report: format, target lines, geometry rules, hints, diversity; "
+                                     "exit 0 all pass, 1 a warning, 2 not a dataset folder",
+                       formatter_class=argparse.RawDescriptionHelpFormatter, description=AUDIT_HELP)
+    a.add_argument("path", help="a dataset folder")
+    a.add_argument("--include-failed", action="store_true", help="also audit the episodes under failed/")
+    a.add_argument("--json", action="store_true", help="print the report as JSON (stable keys) instead of tables")
+    a.add_argument("--no-progress", action="store_true", help="no progress bar")
+    a.set_defaults(func=_audit)
 
     i = sub.add_parser("info", help="counts, success, rounds and tasks of a dataset folder")
     i.add_argument("path", help="a dataset folder")

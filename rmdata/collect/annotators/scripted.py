@@ -39,7 +39,7 @@ class ScriptedAnnotator:
 
     name = "scripted"
 
-    def __init__(self, seed: int = 0, encourage: float = 0.15):
+    def __init__(self, seed: int = 0, encourage: float = 0.08):
         self.seed = seed
         self._rng = random.Random(seed)
         self.encourage = encourage

@@ -17,6 +17,7 @@ PULL = 0.20  # m a drawer is pulled out in one move
 NUDGE = 0.04  # m a further pull or push goes past where the last one ended
 ALIGN = 0.025  # m: the gripper counts as at a via point within this
 UP = np.array([0.0, 0.0, 1.0])
+VERTICAL_BAR_DOWN_DEG = 60.0  # how far the hand points down when it grasps a vertical bar (the drawer tasks' start)
 GATE_VIA = 0.12  # m in front of a gate's centre where a carried ball lines up with the mouth
 GATE_STOP = 0.04  # m short of the gate's centre where it is let go (the goal point sits near the back net)
 
@@ -50,23 +51,28 @@ def _drawer(solver, opening: bool):
     # The drawer slides along the cabinet's front normal: from the cabinet's centre out through the drawer front.
     ref = cabinet.center if cabinet is not None else front.center - 0.1 * _horizontal(front.normal)
     u = _horizontal(front.center - ref)
-    # The bar as it stands: a vertical bar (ManiSkill's cabinet) is grasped with the fingers closing across it,
-    # horizontally; a horizontal one (MetaWorld's) with them closing vertically. Either way perpendicular to it.
+    # The bar as it stands. The fingers must close across it (the base prompt's grasp rule): a vertical bar
+    # (ManiSkill's cabinet) with them opening sideways, the hand pointing into the cabinet and VERTICAL_BAR_DOWN_DEG
+    # down, as the arm starts there; a horizontal bar (MetaWorld's) with the hand level and them opening vertically.
     bar = handle.longitudinal / np.linalg.norm(handle.longitudinal)
-    l = -u  # pointing into the cabinet
+    vertical = abs(float(bar[2])) > 0.7
+    down = np.radians(VERTICAL_BAR_DOWN_DEG) if vertical else 0.0
+    l = -u * np.cos(down) - UP * np.sin(down)  # into the cabinet (and down, for a vertical bar)
     b = np.cross(l, bar)
-    b = b / np.linalg.norm(b) if np.linalg.norm(b) > 0.5 else UP.copy()
-    # The fingers are alike: of b and -b take the one nearer the current binormal (the least turn). When both are a
-    # quarter turn away, the choice is the arm's: from its start the hand reaches the roll with b down, not b up.
-    nearer = g.binormal if abs(float(b @ g.binormal)) > 0.3 else -UP
-    if b @ nearer < 0:
+    if np.linalg.norm(b) < 0.2:  # pointing nearly along the bar: any lateral axis across the pointing direction
+        b = np.cross(l, UP) if np.linalg.norm(np.cross(l, UP)) > 0.2 else np.cross(l, [0.0, 1.0, 0.0])
+    b = b / np.linalg.norm(b)
+    # The fingers are alike: of b and -b take the one nearer the current binormal (the least turn).
+    if b @ g.binormal < 0:
         b = -b
     solver.say(f"The drawer slides along {vec_text(u)} (from the cabinet's centre out through the drawer front). "
                f"The handle bar runs along {vec_text(bar)}.")
-    solver.say(f"Axes: to reach the handle from the front the gripper longitudinal axis points into the cabinet, "
-               f"{vec_text(l)}; its lateral (binormal) axis must be perpendicular "
-               f"to the handle bar and to the pointing "
-               f"direction: {vec_text(l)} x {vec_text(bar)} gives {vec_text(b)}.")
+    aim = (f"into the cabinet and {VERTICAL_BAR_DOWN_DEG:.0f} degrees down, since the bar is vertical"
+           if vertical else "into the cabinet, level, since the bar is horizontal")
+    solver.say(f"Axes: to reach the handle from the front the gripper longitudinal axis points {aim}: "
+               f"{vec_text(l)}. Its lateral (binormal) axis must be perpendicular to the handle bar, so that the "
+               f"fingers close across it, and to the pointing direction: {vec_text(l)} x {vec_text(bar)} gives "
+               f"{vec_text(b)}.")
     if opening:
         solver.say("Plan: 1) move in front of the handle; 2) move onto it; 3) close the gripper on it; 4) pull the "
                    "drawer out along the sliding direction; 5) open the gripper.")
