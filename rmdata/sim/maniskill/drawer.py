@@ -13,6 +13,7 @@ import torch
 from rmdata.sim.maniskill.scene_kit import (
     HANDLE_FRICTION,
     ROBOT_BASE,
+    X_TO_Z,
     RmTableEnv,
     add_shape,
     register,
@@ -20,24 +21,20 @@ from rmdata.sim.maniskill.scene_kit import (
     yaw_q,
 )
 
-# SAPIEN capsules lie along their local x axis; this turns x into y (a horizontal bar across the drawer front).
-X_TO_Y = (np.sqrt(0.5), 0.0, 0.0, np.sqrt(0.5))
-
 
 # -------------------------------------------------------------------------------------------- 6./7. the drawer
 class DrawerEnv(RmTableEnv):
-    """A cabinet (fixed body) with one drawer on a prismatic joint (0..0.22 m) and a horizontal bar handle on its own
+    """A cabinet (fixed body) with one drawer on a prismatic joint (0..0.22 m) and a vertical bar handle on its own
     link; the front faces the robot.
 
     Reaching a low handle from the rest pose swings the arm into the table (the IK ignores joint limits and starts
-    from the current joints), so each episode starts from START_QPOS: the hand already pointing 60 degrees down
-    toward the cabinet, above and behind the handle region. From there the grasp frame (pointing into the cabinet,
-    the fingers opening vertically, across the horizontal bar) needs little turn, and every goal pose of the
-    open/close sequences (pre-grasp, grasp, pull 0.2 m or push shut, back off) stays 0.3 rad or more inside the
-    joint limits, with no IK branch flip (checked with the Panda's IK over the placement range). 45 degrees down
-    drove joint 6 onto its limit for handles near the robot; a horizontal approach needs sideways-elbow solutions;
-    fingers opening sideways (what a vertical bar would need to be grasped across) need the hand rolled 90 degrees,
-    which the arm does not reach from here.
+    from the current joints), so each episode starts from START_QPOS: the hand already pointing 60 degrees down toward
+    the cabinet, fingers opening sideways, above and behind the handle region. From there the grasp frame for the
+    vertical bar needs (almost) no turn, and every goal pose of the open/close sequences (pre-grasp, grasp, pull 0.2 m
+    or push shut, back off) stays 0.3 rad or more inside the joint limits, with no IK branch flip (checked with the
+    Panda's IK over the placement range). 45 degrees down drove joint 6 onto its limit for handles near the robot; a
+    horizontal approach needs sideways-elbow solutions; a horizontal bar needs the hand rolled 90 degrees, and its
+    20 cm width then reaches into the cabinet front.
     """
 
     main_part = "drawer handle"
@@ -100,13 +97,11 @@ class DrawerEnv(RmTableEnv):
         handle.set_name("handle")
         handle.set_joint_name("handle_joint")
         handle.set_joint_properties("fixed", [], sapien.Pose([-self.FRONT_T - self.HANDLE_OUT, 0, 0]), sapien.Pose())
-        # A rubber-gripped horizontal bar: the fingers close on it from above and below (across the bar, as the
-        # base prompt's grasp rule asks, with the hand's reachable vertical finger axis) and hold it by friction
-        # alone while pulling.
-        add_shape(handle, "capsule", metal, pose=sapien.Pose(q=X_TO_Y), radius=self.HANDLE_R,
+        # A rubber-gripped bar: the fingers hold it by friction alone while pulling (they close across the pull).
+        add_shape(handle, "capsule", metal, pose=sapien.Pose(q=X_TO_Z), radius=self.HANDLE_R,
                   half_length=self.HANDLE_HALF_LEN, friction=HANDLE_FRICTION)
         for side in (-1, 1):  # the posts holding the bar off the front (+x points into the cabinet)
-            add_shape(handle, "box", metal, pose=sapien.Pose([self.HANDLE_OUT / 2, side * self.HANDLE_HALF_LEN, 0]),
+            add_shape(handle, "box", metal, pose=sapien.Pose([self.HANDLE_OUT / 2, 0, side * self.HANDLE_HALF_LEN]),
                       half_size=[self.HANDLE_OUT / 2, 0.005, 0.005])
         b.set_initial_pose(sapien.Pose(p=[0.5, 0, 0]))
         self.cabinet = b.build(name="cabinet", fix_root_link=True)
