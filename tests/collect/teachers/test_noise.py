@@ -1,0 +1,151 @@
+"""The noisy oracle errs in its reasoning: each mistake kind is a misreading it then reasons from faithfully, so the
+turn's target line and its ACTION agree, the turn records the kind, and the scripted annotator names it."""
+
+from __future__ import annotations
+
+import random
+
+import numpy as np
+import pytest
+
+from rmdata.action import parse_action
+from rmdata.collect.annotators.base import RoundContext
+from rmdata.collect.annotators.scripted import ScriptedAnnotator
+from rmdata.collect.teachers import noise
+from rmdata.collect.teachers.oracle import ScriptedTeacher
+from rmdata.instruction import plan_from_instruction
+from rmdata.prompt import first_prompt, round_prompt
+from rmdata.reasoning import MISTAKE_HINT, hint_kind, stated_target
+from rmdata.records import Conversation, GripperPose, Message, Outcome, Part, SceneInfo
+
+STACK = "stack the green cube on top of the yellow cube"
+CARROT = "put the carrot on the plate"
+
+
+def part(name, center, size, yaw=0.0):
+    c, s = np.cos(yaw), np.sin(yaw)
+    return Part(name, center, size, [c, s, 0], [0, 0, 1], [s, -c, 0])
+
+
+def scene(parts, gripper=(0.0, 0.0, 0.3), closed=False, binormal=(0.0, 1.0, 0.0)):
+    return SceneInfo(tuple(parts), GripperPose(gripper, [0, 0, -1], binormal, closed))
+
+
+CUBES = [part("green cube", [0.05, 0.1, 0.02], [0.04, 0.04, 0.04]),
+         part("yellow cube", [0.0, -0.1, 0.02], [0.04, 0.04, 0.04])]
+CARROT_PARTS = [part("carrot", [0.05, 0.1, 0.015], [0.11, 0.03, 0.03], yaw=0.4),
+                part("plate", [0.0, -0.1, 0.01], [0.19, 0.19, 0.02])]
+# Right above the carrot, the fingers already turned across it: the round before the descent.
+HOVERING = scene(CARROT_PARTS, gripper=(0.05, 0.1, 0.12), binormal=tuple(CARROT_PARTS[0].binormal))
+
+
+def one_turn(instruction, sc, kind=None, hint=None):
+    """The oracle's answer to ``sc``, made with mistake ``kind`` forced (None: an honest one)."""
+    teacher = ScriptedTeacher(noise=1.0 if kind else 0.0)
+    if kind:
+        teacher._rng = _Forced(kind)
+    msgs = [Message("user", first_prompt(sc, instruction))]
+    if hint:
+        msgs += [Message("assistant", "<think>x</think><answer>ACTION: np.array([0, 0, 0.3, 0, 0, -1, 0, 1, 0, 0])"
+                                      "</answer>"), Message("user", round_prompt(sc, hint=hint), hint=hint)]
+    text = teacher.respond(Conversation(tuple(msgs)))
+    return text, teacher.last_call["mistake"]
+
+
+class _Forced(random.Random):
+    """An rng whose first draw says "make a mistake" and whose choice is the kind asked for."""
+
+    def __init__(self, kind):
+        super().__init__(0)
+        self.kind = kind
+
+    def random(self):
+        return 0.0
+
+    def choice(self, seq):
+        return self.kind if self.kind in seq else seq[0]
+
+
+def test_every_kind_is_applicable_somewhere_and_changes_the_answer():
+    for kind, instruction, sc in [("off_y", STACK, scene(CUBES)), ("too_low", STACK, scene(CUBES)),
+                                  ("wrong_axis", CARROT, scene(CARROT_PARTS)), ("early_close", CARROT, HOVERING)]:
+        honest, none = one_turn(instruction, sc)
+        wrong, made = one_turn(instruction, sc, kind)
+        assert none is None and made == kind, (kind, made)
+        assert wrong.split("ACTION:")[1] != honest.split("ACTION:")[1], kind
+
+
+@pytest.mark.parametrize("kind", noise.NOISE_KINDS)
+def test_a_mistaken_turn_says_exactly_what_it_outputs(kind):
+    sc = HOVERING if kind == "early_close" else scene(CARROT_PARTS)
+    text, made = one_turn(CARROT, sc, kind)
+    assert made == kind
+    action, stated = parse_action(text), stated_target(text)
+    assert stated is not None
+    assert np.abs(stated.position - np.round(action.position, 3)).max() < 1e-9
+    assert np.abs(stated.binormal - np.round(action.binormal, 3)).max() < 1e-9
+    assert stated.gripper == action.gripper
+    assert action.position[2] >= 0.0
+
+
+def test_a_kind_that_cannot_apply_is_not_offered():
+    # A cube has no wrong longitudinal axis to take; nothing below an open gripper far from the part to close on.
+    plan = plan_from_instruction(STACK)
+    cube = CUBES[0]
+    assert not noise.applicable("wrong_axis", scene(CUBES), cube)
+    assert not noise.applicable("early_close", scene(CUBES, gripper=(0.3, 0.3, 0.3)), cube)
+    kinds = {noise.choose(random.Random(i), plan, scene(CUBES)) for i in range(40)}
+    assert kinds == {"off_y", "too_low"}
+
+
+def test_the_noise_rate_and_one_mistake_at_a_time():
+    teacher = ScriptedTeacher(noise=0.5, seed=3)
+    teacher.begin_episode(0)
+    sc = scene(CUBES)
+    made = []
+    for _ in range(200):
+        teacher.respond(Conversation((Message("user", first_prompt(sc, STACK)),)))
+        made.append(teacher.last_call["mistake"])
+    rate = sum(m is not None for m in made) / len(made)
+    assert 0.2 < rate < 0.45  # 0.5 per round, but never twice in a row
+    assert not any(a and b for a, b in zip(made, made[1:], strict=False))
+
+
+def _ctx(sc, text, main, closed_after=False):
+    a = parse_action(text)
+    state = {main: {"position": list(sc.part(main).center), "quat_wxyz": [1, 0, 0, 0]}, "flags": {}}
+    outcome = Outcome(status="reached", message="", position_error=0.0, angle_error_deg=0.0, steps=1,
+                      gripper_closed=bool(a.gripper), success=False)
+    return RoundContext(task="t", instruction=CARROT, round_index=0, scene=sc, assistant_text=text, action=a,
+                        parse_error=None, outcome=outcome, state_before=state, state_after=state, main_part=main)
+
+
+@pytest.mark.parametrize("kind", noise.NOISE_KINDS)
+def test_the_annotator_names_each_mistake(kind):
+    sc = HOVERING if kind == "early_close" else scene(CARROT_PARTS)
+    text, made = one_turn(CARROT, sc, kind)
+    hint = ScriptedAnnotator().hint(_ctx(sc, text, "carrot"))
+    assert hint_kind(hint) == MISTAKE_HINT[made], hint
+
+
+def test_an_honest_turn_gets_no_misreading_hint():
+    sc = scene(CARROT_PARTS)
+    text, _ = one_turn(CARROT, sc)
+    hint = ScriptedAnnotator(encourage=0.0).hint(_ctx(sc, text, "carrot"))
+    assert hint is None
+
+
+@pytest.mark.parametrize("hint, words", [
+    ("The gripper is off in y by 3.5 cm: you read the carrot's centre y as 0.135, the table gives 0.100.",
+     "y = 0.100"),
+    ("That is too low: you read the carrot's centre at z = -0.015, the table gives z = 0.015, 3.0 cm higher.",
+     "z = 0.015"),
+    ("Turn the fingers: the carrot's longitudinal axis is [0.921, 0.389, 0.000], not the one you used; the "
+     "gripper's lateral axis must be perpendicular to it.", "perpendicular"),
+    ("We are doing good, continue.", "go on with the plan"),
+])
+def test_the_oracle_answers_the_hint_it_was_given(hint, words):
+    text, made = one_turn(CARROT, scene(CARROT_PARTS), hint=hint)
+    think = text.split("</think>")[0]
+    assert made is None  # no mistake right after a hint
+    assert f'The hint says: "{hint}"' in think and words in think
