@@ -330,8 +330,11 @@ def test_live_view_serves_the_round_on_its_own_context(tmp_path: Path):
 # pexpect forks a pty child that runs exec at once; earlier tests left threads (torch, foxglove) in this process,
 # which makes Python warn that a fork could deadlock: that needs the child to run Python code before exec.
 FORK_OK = pytest.mark.filterwarnings("ignore:This process .* is multi-threaded:DeprecationWarning")
+
+
 def _spawn(out: Path, episodes: int = 2):
-    pexpect = pytest.importorskip("pexpect")
+    import pexpect  # a dev dependency: never skipped, a missing one fails the run
+
     env = dict(os.environ, NO_COLOR="1", PROMPT_TOOLKIT_NO_CPR="1", TERM="xterm", COLUMNS="130", LINES="50")
     child = pexpect.spawn(sys.executable, ["-m", "rmdata", "collect", "--task", "mw_close_drawer", "--episodes",
                                            str(episodes), "--out", str(out), "--annotator", "terminal"],
