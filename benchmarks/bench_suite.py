@@ -5,6 +5,10 @@ The oracle is the data ceiling: the upper bound the paper's 72B teacher approach
 
     .venv/bin/python benchmarks/bench_suite.py --episodes 20
     .venv/bin/python benchmarks/bench_suite.py --episodes 5 --tasks stack_cube,mw_stack
+    .venv/bin/python benchmarks/bench_suite.py --episodes 20 --seed 0,1000   # seeds 0-19 beside 1000-1019
+
+``--seed`` takes one or more first seeds: each gives its own rows, side by side, so that the success on the seeds
+used while developing the oracle can be read against seeds it never saw.
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ import argparse
 import time
 from dataclasses import dataclass
 
-LABEL = 30  # width of the row labels
+LABEL = 40  # width of the row labels
 
 
 @dataclass
@@ -24,7 +28,7 @@ class Cell:
     seconds: float = 0.0
 
 
-def run_cell(task: str, view: str | None, noise: float, episodes: int, max_rounds: int) -> Cell:
+def run_cell(task: str, view: str | None, noise: float, episodes: int, max_rounds: int, first_seed: int = 0) -> Cell:
     from rmdata.collect.annotators.scripted import ScriptedAnnotator
     from rmdata.collect.episode import run_episode
     from rmdata.collect.teachers.oracle import ScriptedTeacher
@@ -35,7 +39,7 @@ def run_cell(task: str, view: str | None, noise: float, episodes: int, max_round
     cell = Cell()
     try:
         teacher, annotator = ScriptedTeacher(noise=noise), ScriptedAnnotator()
-        for seed in range(episodes):
+        for seed in range(first_seed, first_seed + episodes):
             t = time.perf_counter()
             ep = run_episode(sim, teacher, annotator, seed=seed, max_rounds=max_rounds, episode_id="bench",
                              main_part=entry.parts[0])
@@ -69,12 +73,18 @@ def main() -> None:
     ap.add_argument("--noise", type=float, default=0.3, help="teacher noise of the second row")
     ap.add_argument("--max-rounds", type=int, default=15)
     ap.add_argument("--tasks", default="", help="comma-separated subset (default: all)")
+    ap.add_argument("--seed", default="0", help="first seed of each seed range, comma-separated (default 0)")
     args = ap.parse_args()
+    firsts = [int(x) for x in args.seed.split(",") if x.strip()]
 
     from rmdata.sim.tasks import TASKS
 
     chosen = [t for t in args.tasks.split(",") if t] or list(TASKS)
-    teachers = {"oracle": 0.0, f"oracle+noise{args.noise:g}": args.noise}
+    teachers = {}
+    for first in firsts:
+        span = f"seeds {first}-{first + args.episodes - 1}"
+        teachers[f"oracle, {span}"] = (0.0, first)
+        teachers[f"oracle+noise{args.noise:g}, {span}"] = (args.noise, first)
     tables: dict[str, tuple[list[str], dict[str, dict[str, Cell]]]] = {}
     for name in chosen:
         entry = TASKS[name]
@@ -86,8 +96,8 @@ def main() -> None:
             column = short if len(views) == 1 else f"{short}/v{view}"
             cols, rows = tables.setdefault(title, ([], {t: {} for t in teachers}))
             cols.append(column)
-            for teacher, noise in teachers.items():
-                cell = run_cell(name, view, noise, args.episodes, args.max_rounds)
+            for teacher, (noise, first) in teachers.items():
+                cell = run_cell(name, view, noise, args.episodes, args.max_rounds, first)
                 rows[teacher][column] = cell
                 print(f"{column:32} {teacher:28} kept {cell.kept}/{cell.episodes}", flush=True)
     for title, (cols, rows) in tables.items():
