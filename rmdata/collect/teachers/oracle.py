@@ -94,7 +94,7 @@ class ScriptedTeacher:
             raise ValueError("the last user turn holds no scene information")
         plan = plan_from_instruction(instruction)
         turn = Turn(hint=users[-1].hint, last_action=_last_action(conversation),
-                    unreachable=tuple(_unreachable_actions(conversation)))
+                    unreachable=tuple(_unreachable_actions(conversation)), first=len(users) == 1)
         answer = _Solver(plan, instruction, scene, turn).answer()
         mistake = None
         # Never right after a hint (the hint is answered) nor twice in a row (the annotator gets to name each one).
@@ -117,6 +117,7 @@ class Turn:
     hint: str | None = None
     last_action: GoalPose | None = None
     unreachable: tuple[GoalPose, ...] = ()  # every earlier ACTION the loop reported it could not reach
+    first: bool = True  # the conversation's first answer: the plan is set out in full
 
 
 def _last_action(conversation: Conversation) -> GoalPose | None:
@@ -172,6 +173,13 @@ class _Solver:
     def say(self, s: str) -> None:
         self.lines.append(s)
 
+    def plan_once(self, steps: str) -> None:
+        """The plan in full in the first answer; later answers refer to it by its steps ("Current step 4: ...")."""
+        if self.turn.first:
+            self.say("Plan: " + steps)
+        else:
+            self.say("I keep to the plan of my first answer and go on with the step the scene is at.")
+
     def answer(self) -> str:
         g = self.scene.gripper
         self.say(f"Scene analysis: the task is to {self.instruction}.")
@@ -186,7 +194,7 @@ class _Solver:
         if self.plan.kind in ("open", "close", "push"):
             p, l, b, grip, nxt = contact_step(self)
         else:
-            self.say("Plan: " + PLAN_TEXT[self.plan.kind].format(src=self.plan.source, dst=self.plan.target))
+            self.plan_once(PLAN_TEXT[self.plan.kind].format(src=self.plan.source, dst=self.plan.target))
             p, l, b, grip, nxt = self.step()
         p = np.array(p, dtype=float)
         if p[2] < TABLE_MARGIN:

@@ -74,7 +74,7 @@ def _drawer(solver, opening: bool):
                f"fingers close across it, and to the pointing direction: {vec_text(l)} x {vec_text(bar)} gives "
                f"{vec_text(b)}.")
     if opening:
-        solver.say("Plan: 1) move in front of the handle; 2) move onto it; 3) close the gripper on it; 4) pull the "
+        solver.plan_once("1) move in front of the handle; 2) move onto it; 3) close the gripper on it; 4) pull the "
                    "drawer out along the sliding direction; 5) open the gripper.")
         target = handle.center
         at_handle = np.linalg.norm(gp - target) < ALIGN
@@ -93,7 +93,7 @@ def _drawer(solver, opening: bool):
             solver.say("Current step 3: the fingers are around the handle, so I close the gripper without moving.")
             return gp, g.longitudinal, g.binormal, 1, "then pull the drawer out."
         return _via(solver, target, u, l, b, grip=0, what="the handle")
-    solver.say("Plan: 1) close the gripper (a fist pushes better); "
+    solver.plan_once("1) close the gripper (a fist pushes better); "
                "2) move in front of the drawer front at the handle's "
                "height; 3) push the drawer in along the sliding direction until it is flush with the cabinet.")
     face = (float(ref @ u) + _half_depth(cabinet, u)) if cabinet is not None else float(front.center @ u) - 0.15
@@ -145,7 +145,7 @@ def _push(solver):
     gate = find_part(scene, solver.plan.target, ("", "body"))
     g = scene.gripper
     gp = g.position
-    solver.say(f"Plan: 1) move above the {ball.name}; 2) lower the fingertips below its equator; 3) close the gripper; "
+    solver.plan_once(f"1) move above the {ball.name}; 2) lower the fingertips below its equator; 3) close the gripper; "
                f"4) carry it low, at the grasp height, so the arm passes under the {gate.name}'s crossbar, first to "
                f"a point {GATE_VIA:.2f} m in front of the {gate.name}, then into its mouth; 5) open the gripper.")
     holding = (g.closed and np.linalg.norm((ball.center - gp)[:2]) < 0.04 and abs(ball.center[2] - gp[2]) < 0.05)
