@@ -206,11 +206,16 @@ class _Solver:
                        < 0.0015 for a in self.turn.unreachable)
 
         if refused(p):
+            # Higher first (the arm has more room above), then nearer the robot's base (-x), until untried.
             asked = p.copy()
-            while refused(p):
-                p[2] += RETRY_RAISE
+            tries = [(RETRY_RAISE * k, 0.0) for k in (1, 2)] + [(RETRY_RAISE, -RETRY_RAISE * k) for k in range(1, 9)]
+            for dz, dx in tries:
+                p = asked + [dx, 0.0, dz]
+                if not refused(p):
+                    break
             self.say(f"An earlier move asked for {vec_text(asked)} and did not reach it, so I do not ask for it "
-                     f"again: I aim {p[2] - asked[2]:.2f} m higher, at z = {p[2]:.3f}, where the arm has more room.")
+                     f"again: I aim {dz:.2f} m higher" + (f" and {-dx:.2f} m nearer the robot" if dx else "")
+                     + f", at {vec_text(p)}, where the arm has more room.")
         think = "\n".join(self.lines + [target_line(p, l, b, grip), f"Next: {nxt}"])
         return f"<think>\n{think}\n</think>\n<answer>\n{action_line(p, l, b, grip)}\n</answer>"
 

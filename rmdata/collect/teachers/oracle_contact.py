@@ -54,7 +54,11 @@ def _drawer(solver, opening: bool):
     # The bar as it stands. The fingers must close across it (the base prompt's grasp rule): a vertical bar
     # (ManiSkill's cabinet) with them opening sideways, the hand pointing into the cabinet and VERTICAL_BAR_DOWN_DEG
     # down, as the arm starts there; a horizontal bar (MetaWorld's) with the hand level and them opening vertically.
-    bar = handle.longitudinal / np.linalg.norm(handle.longitudinal)
+    # A handle's bar runs across the sliding direction, never along it: when the table's longitudinal axis points
+    # along the slide (the posts that hold the bar off the front can look longer than the bar), the bar is the
+    # handle's next axis.
+    bar = min((handle.longitudinal, handle.binormal), key=lambda a: abs(float(a @ u)) / np.linalg.norm(a))
+    bar = bar / np.linalg.norm(bar)
     vertical = abs(float(bar[2])) > 0.7
     down = np.radians(VERTICAL_BAR_DOWN_DEG) if vertical else 0.0
     l = -u * np.cos(down) - UP * np.sin(down)  # into the cabinet (and down, for a vertical bar)
