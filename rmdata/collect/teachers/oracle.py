@@ -202,8 +202,13 @@ class _Solver:
                      f"{TABLE_MARGIN:.3f} m above it: z = {TABLE_MARGIN:.3f}.")
             p[2] = TABLE_MARGIN
         def refused(q: np.ndarray) -> bool:
-            return any(int(a.gripper) == grip and float(np.abs(np.round(q, 3) - np.round(a.position, 3)).max())
-                       < 0.0015 for a in self.turn.unreachable)
+            """The very pose of an earlier unreachable ACTION: same position, axes and gripper (a pose asked
+            before with other axes may have failed for its axes alone)."""
+            return any(int(a.gripper) == grip
+                       and float(np.abs(np.round(q, 3) - np.round(a.position, 3)).max()) < 0.0015
+                       and float(np.abs(np.round(l, 3) - np.round(a.longitudinal, 3)).max()) < 0.035
+                       and float(np.abs(np.round(b, 3) - np.round(a.binormal, 3)).max()) < 0.035
+                       for a in self.turn.unreachable)
 
         if refused(p):
             # Higher first (the arm has more room above), then nearer the robot's base (-x), until untried.
