@@ -23,6 +23,7 @@ GRASP_DEPTH = 0.03  # m the fingertips go below a tall part's top (the palm is ~
 # m: the gripper counts as over a part within this. Generous on purpose: once the gripper hangs over a part it hides
 # part of it from the camera, and the part's centre estimate shifts by a centimetre or more.
 ALIGN_XY = 0.02
+RETRY_RAISE = 0.03  # m: a pose reported unreachable is asked for again this much higher (then nearer the base)
 TABLE_MARGIN = 0.005  # m: no goal ever puts the fingertips lower than this above the table top (z = 0)
 GRASP_TOLERANCE_DEG = 10.0  # the base prompt's grasp rule (lateral axis perpendicular to the part) within this
 

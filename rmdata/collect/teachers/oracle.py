@@ -32,6 +32,7 @@ from rmdata.collect.teachers.geometry import (
     NEAR_MAX,
     PLACE_CLEARANCE,
     PREGRASP_CLEARANCE,
+    RETRY_RAISE,
     TABLE_MARGIN,
     TARGET_PARTS,
     TRANSPORT_CLEARANCE,
@@ -54,7 +55,6 @@ from rmdata.records import Conversation, GoalPose, Part, SceneInfo
 
 NOISE_KINDS = noise.NOISE_KINDS
 UNREACHABLE_FEEDBACK = "The last move did not reach its target"  # how the loop's feedback line starts
-RETRY_RAISE = 0.03  # m: a pose reported unreachable is asked for again this much higher, never unchanged
 
 _TASK_RE = re.compile(r"The task:\s*(.+?)\.?\s*$", re.M)
 
@@ -201,28 +201,28 @@ class _Solver:
             self.say(f"That would put the fingertips at z = {p[2]:.3f}, into the table; I keep them "
                      f"{TABLE_MARGIN:.3f} m above it: z = {TABLE_MARGIN:.3f}.")
             p[2] = TABLE_MARGIN
-        def refused(q: np.ndarray) -> bool:
-            """The very pose of an earlier unreachable ACTION: same position, axes and gripper (a pose asked
-            before with other axes may have failed for its axes alone)."""
-            return any(int(a.gripper) == grip
-                       and float(np.abs(np.round(q, 3) - np.round(a.position, 3)).max()) < 0.0015
-                       and float(np.abs(np.round(l, 3) - np.round(a.longitudinal, 3)).max()) < 0.035
-                       and float(np.abs(np.round(b, 3) - np.round(a.binormal, 3)).max()) < 0.035
-                       for a in self.turn.unreachable)
-
-        if refused(p):
+        if self.refuses(p, l, b, grip):
             # Higher first (the arm has more room above), then nearer the robot's base (-x), until untried.
             asked = p.copy()
             tries = [(RETRY_RAISE * k, 0.0) for k in (1, 2)] + [(RETRY_RAISE, -RETRY_RAISE * k) for k in range(1, 9)]
             for dz, dx in tries:
                 p = asked + [dx, 0.0, dz]
-                if not refused(p):
+                if not self.refuses(p, l, b, grip):
                     break
             self.say(f"An earlier move asked for {vec_text(asked)} and did not reach it, so I do not ask for it "
                      f"again: I aim {dz:.2f} m higher" + (f" and {-dx:.2f} m nearer the robot" if dx else "")
                      + f", at {vec_text(p)}, where the arm has more room.")
         think = "\n".join(self.lines + [target_line(p, l, b, grip), f"Next: {nxt}"])
         return f"<think>\n{think}\n</think>\n<answer>\n{action_line(p, l, b, grip)}\n</answer>"
+
+    def refuses(self, q: np.ndarray, l: np.ndarray, b: np.ndarray, grip: int) -> bool:
+        """Is this the very pose of an earlier unreachable ACTION: same position, axes and gripper? (A pose asked
+        before with other axes may have failed for its axes alone.)"""
+        return any(int(a.gripper) == grip
+                   and float(np.abs(np.round(q, 3) - np.round(a.position, 3)).max()) < 0.0015
+                   and float(np.abs(np.round(l, 3) - np.round(a.longitudinal, 3)).max()) < 0.035
+                   and float(np.abs(np.round(b, 3) - np.round(a.binormal, 3)).max()) < 0.035
+                   for a in self.turn.unreachable)
 
     def reaction(self, hint: str) -> str:
         """The hint, quoted, and what it changes: the quantity it names, re-read from the table."""
