@@ -24,6 +24,9 @@ GRASP_DEPTH = 0.03  # m the fingertips go below a tall part's top (the palm is ~
 # part of it from the camera, and the part's centre estimate shifts by a centimetre or more.
 ALIGN_XY = 0.02
 RETRY_RAISE = 0.03  # m: a pose reported unreachable is asked for again this much higher (then nearer the base)
+# (dx, dz) tried in turn instead of an unreachable pose: higher first (the arm has more room above), then nearer the
+# robot's base (-x).
+RETRY_OFFSETS = tuple([(0.0, RETRY_RAISE * k) for k in (1, 2)] + [(-RETRY_RAISE * k, RETRY_RAISE) for k in range(1, 9)])
 TABLE_MARGIN = 0.005  # m: no goal ever puts the fingertips lower than this above the table top (z = 0)
 GRASP_TOLERANCE_DEG = 10.0  # the base prompt's grasp rule (lateral axis perpendicular to the part) within this
 

@@ -32,7 +32,7 @@ from rmdata.collect.teachers.geometry import (
     NEAR_MAX,
     PLACE_CLEARANCE,
     PREGRASP_CLEARANCE,
-    RETRY_RAISE,
+    RETRY_OFFSETS,
     TABLE_MARGIN,
     TARGET_PARTS,
     TRANSPORT_CLEARANCE,
@@ -202,10 +202,8 @@ class _Solver:
                      f"{TABLE_MARGIN:.3f} m above it: z = {TABLE_MARGIN:.3f}.")
             p[2] = TABLE_MARGIN
         if self.refuses(p, l, b, grip):
-            # Higher first (the arm has more room above), then nearer the robot's base (-x), until untried.
             asked = p.copy()
-            tries = [(RETRY_RAISE * k, 0.0) for k in (1, 2)] + [(RETRY_RAISE, -RETRY_RAISE * k) for k in range(1, 9)]
-            for dz, dx in tries:
+            for dx, dz in RETRY_OFFSETS:
                 p = asked + [dx, 0.0, dz]
                 if not self.refuses(p, l, b, grip):
                     break

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rmdata.collect.teachers.geometry import RETRY_RAISE, find_part, height_of, vec_text
+from rmdata.collect.teachers.geometry import RETRY_OFFSETS, find_part, height_of, vec_text
 from rmdata.records import Part
 
 PRE_CONTACT = 0.10  # m in front of a handle / behind a ball before moving in
@@ -133,9 +133,8 @@ def _via(solver, target: np.ndarray, u: np.ndarray, l: np.ndarray, b: np.ndarray
     g = solver.scene.gripper
     pre = target + PRE_CONTACT * u
     # Where the gripper went instead when that point was out of reach counts as in front of it too.
-    raised = pre + [0.0, 0.0, RETRY_RAISE]
-    at_pre = np.linalg.norm(g.position - pre) < ALIGN or (
-        solver.refuses(pre, l, b, grip) and np.linalg.norm(g.position - raised) < ALIGN)
+    at_pre = np.linalg.norm(g.position - pre) < ALIGN or (solver.refuses(pre, l, b, grip) and any(
+        np.linalg.norm(g.position - (pre + [dx, 0.0, dz])) < ALIGN for dx, dz in RETRY_OFFSETS))
     if at_pre and move_in:
         solver.say(f"Current step 2: the gripper is in front of {what}; I move straight in along {vec_text(-u)} to "
                    f"{vec_text(target)}, keeping the orientation.")
