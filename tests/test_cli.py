@@ -150,3 +150,21 @@ def test_a_missing_renderer_says_what_to_install():
     assert p.returncode == 3, (p.stdout, p.stderr)
     assert "Traceback" not in p.stderr
     assert "mesa-vulkan-drivers" in p.stderr and "scripts/setup.sh" in p.stderr
+
+
+@pytest.mark.sim
+def test_doctor_checks_both_renderers():
+    p = subprocess.run(RMDATA + ["doctor"], capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL)
+    assert p.returncode == 0, (p.stdout, p.stderr)
+    assert "MuJoCo" in p.stdout and "mw_close_drawer" in p.stdout
+    assert "SAPIEN" in p.stdout and "stack_cube" in p.stdout
+
+
+@pytest.mark.sim
+def test_a_mujoco_without_offscreen_gl_says_what_to_set():
+    # GLFW needs a display, which a CI machine has not: MetaWorld cannot render, and doctor says why.
+    env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}
+    p = subprocess.run(RMDATA + ["doctor"], capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL,
+                       env=dict(env, MUJOCO_GL="glfw"))
+    assert p.returncode == 3, (p.stdout, p.stderr)
+    assert "MUJOCO_GL=egl" in p.stderr and "SAPIEN" not in p.stdout
