@@ -49,11 +49,13 @@ def manipulated_part(plan: Plan, scene: SceneInfo) -> Part | None:
         return None
 
 
-def choose(rng: random.Random, plan: Plan, scene: SceneInfo) -> str | None:
+def choose(rng: random.Random, plan: Plan, scene: SceneInfo, made: frozenset[str] = frozenset()) -> str | None:
+    """A mistake kind that applies to this round, none of ``made`` (the kinds already made in the episode: a
+    teacher corrected once does not misread the same way again)."""
     part = manipulated_part(plan, scene)
     if part is None:
         return None
-    kinds = [k for k in NOISE_KINDS if applicable(k, scene, part)]
+    kinds = [k for k in NOISE_KINDS if k not in made and applicable(k, scene, part)]
     return rng.choice(kinds) if kinds else None
 
 

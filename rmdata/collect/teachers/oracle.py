@@ -71,12 +71,14 @@ class ScriptedTeacher:
         self.seed = seed
         self._rng = random.Random(seed)
         self._erred_last = False
+        self._made: set[str] = set()  # mistake kinds made in this episode
         self.last_call: dict | None = None
 
     def begin_episode(self, episode_seed: int) -> None:
         # One stream per episode, so an episode's mistakes do not depend on which episodes ran before it (resume).
         self._rng = random.Random(f"teacher-{self.seed}-{episode_seed}")
         self._erred_last = False
+        self._made = set()
 
     def identity(self) -> dict:
         return {"name": "scripted", "kind": "oracle", "noise": self.noise}
@@ -99,11 +101,12 @@ class ScriptedTeacher:
         mistake = None
         # Never right after a hint (the hint is answered) nor twice in a row (the annotator gets to name each one).
         if self.noise and not turn.hint and not self._erred_last and self._rng.random() < self.noise:
-            kind = noise.choose(self._rng, plan, scene)
+            kind = noise.choose(self._rng, plan, scene, frozenset(self._made))
             if kind is not None:
                 wrong = _Solver(plan, instruction, noise.misread(kind, plan, scene, self._rng), turn).answer()
                 if _action_of(wrong) != _action_of(answer):  # a misreading that changes nothing is no mistake
                     answer, mistake = wrong, kind
+                    self._made.add(kind)
         self._erred_last = mistake is not None
         self.last_call = {"mistake": mistake}
         return answer

@@ -98,17 +98,22 @@ def test_a_kind_that_cannot_apply_is_not_offered():
     assert kinds == {"off_y", "too_low"}
 
 
-def test_the_noise_rate_and_one_mistake_at_a_time():
+def test_the_noise_rate_one_mistake_at_a_time_and_no_kind_twice_in_an_episode():
     teacher = ScriptedTeacher(noise=0.5, seed=3)
-    teacher.begin_episode(0)
     sc = scene(CUBES)
     made = []
-    for _ in range(200):
-        teacher.respond(Conversation((Message("user", first_prompt(sc, STACK)),)))
-        made.append(teacher.last_call["mistake"])
+    for episode in range(100):
+        teacher.begin_episode(episode)
+        rounds = []
+        for _ in range(4):
+            teacher.respond(Conversation((Message("user", first_prompt(sc, STACK)),)))
+            rounds.append(teacher.last_call["mistake"])
+        kinds = [k for k in rounds if k]
+        assert len(kinds) == len(set(kinds)), rounds  # corrected once, not made again
+        assert not any(a and b for a, b in zip(rounds, rounds[1:], strict=False))  # never twice in a row
+        made += rounds
     rate = sum(m is not None for m in made) / len(made)
-    assert 0.2 < rate < 0.45  # 0.5 per round, but never twice in a row
-    assert not any(a and b for a, b in zip(made, made[1:], strict=False))
+    assert 0.15 < rate < 0.45, rate
 
 
 def _ctx(sc, text, main, closed_after=False):
