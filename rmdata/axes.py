@@ -1,14 +1,34 @@
-"""The axis representation: PCA of a part's point cloud, and the paper's rotation formula.
+"""The axis representation: a box fit to a part's visible surface points, and the paper's rotation formula.
 
-Sign convention of ``part_from_points`` (deterministic, so that the same cloud always gives the same numbers):
-the longitudinal axis points toward the side of its largest absolute world component being positive (e.g. a part
-lying along y gets +y); the normal axis gets the same rule, except that a normal that is mostly vertical points up
-(+z), so the normal of a table-top slab is [0, 0, 1]; the binormal is then longitudinal x normal, so that
-(longitudinal, normal, binormal) is a right-handed frame.
-Ties (|component| equal within 1e-9) are broken in x, y, z order.
+Box fit (``part_from_points``): a camera sees only the faces turned toward it, so the points lie ON some faces of the
+part's box. Candidate frames (PCA's axes; PCA's normal with the minimum-area rectangle around the points in its
+plane; the gravity-aligned frame: +z and the footprint's minimum-area rectangle) each give the tight box of the
+points, and the box whose faces the points lie on (smallest median point-to-face distance) is taken; within
+``FACE_TOL`` of the best the gravity-aligned box is preferred (parts rest under gravity), then PCA's. PCA's tilted box
+of a cube's top and front faces holds those points inside it, not on its faces: it loses to the true box even when
+their volumes are nearly equal. Round parts (a ball, an apple) show the camera about half their surface, so the box of
+the points is half as deep: when the points lie on an upright ellipsoid far closer than on any box's faces, the
+ellipsoid's box is taken instead (``ELLIPSOID_GAIN``); for an elongated part, when they lie on a circle across its
+length (a lying carrot, a can), the box across it is the circle's (``CYLINDER_GAIN``).
+
+Axis convention, for every box: longitudinal = the axis of the largest extent, normal = the smallest, binormal =
+longitudinal x normal, size = (l, w, h) along longitudinal, binormal and normal. Extents within ``TIE_RATIO`` of each
+other are tied (their axes are symmetry-equivalent: a cube's faces, a disc's in-plane axes); then the normal is the
+most vertical of the tied smallest ones and the longitudinal, among two tied ones, the one nearest to world x — unless
+the part's last box (``prior``, see ``rmdata.sim.parts.PartTracker``) shows it did not turn, in which case last
+round's choice of axes and signs stays (``follow_prior``), so that the table does not flip between rounds.
+
+Sign convention (deterministic, so that the same cloud always gives the same numbers): the longitudinal axis points
+toward the side of its largest absolute world component being positive (e.g. a part lying along y gets +y); the
+normal axis gets the same rule, except that a normal that is mostly vertical points up (+z), so the normal of a
+table-top slab is [0, 0, 1]; the binormal is then longitudinal x normal, so that (longitudinal, normal, binormal) is a
+right-handed frame. Ties (|component| equal within 1e-9) are broken in x, y, z order. A tracked axis whose rule is
+nearly undecided (components within ``SIGN_MARGIN``) keeps last round's sign instead.
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 
@@ -18,14 +38,30 @@ from rmdata.records import Part
 MIN_POINTS = 4
 # Eigenvalue ratio above which two PCA axes count as undetermined (a cube's faces give 1.0; a 4:3 box gives 0.56).
 ISOTROPIC_RATIO = 0.8
-# A gravity-aligned box replaces the PCA box when its volume is below this fraction of the PCA box's.
-GRAVITY_BOX_GAIN = 0.8
-
-
-def _box_volume(centered: np.ndarray, longitudinal: np.ndarray, normal: np.ndarray) -> float:
-    frame = np.stack([longitudinal, np.cross(longitudinal, normal), normal])
-    local = centered @ frame.T
-    return float(np.prod(local.max(axis=0) - local.min(axis=0)))
+# Extents within this ratio of each other are tied: which of their axes is called longitudinal or normal is a choice
+# among symmetry-equivalent axes, not a measurement (a cube's faces read 3.9-4.1 cm from a camera).
+TIE_RATIO = 1.15
+# Median point-to-face distances (m) within this of each other count as an equally good fit: about the depth
+# quantisation of a simulated camera (ManiSkill's depth comes in whole millimetres).
+FACE_TOL = 0.0005
+# A part whose new axes are each within this angle of a distinct one of its last axes did not turn (a real turn of
+# a cube by 45 degrees exceeds it; a re-estimate of a still one differs by a degree or two).
+FOLLOW_DEG = 20.0
+# Last round's frame stays when its box fits the new points as well and is at most this much larger than the best
+# fresh box: for a round footprint (a ball, a standing can) every yaw fits, and a fresh choice would wander.
+PRIOR_VOLUME_GAIN = 1.03
+# |component| margin within which the sign rule counts as undecided; a tracked axis then keeps its last sign.
+SIGN_MARGIN = 0.1
+# A round part (a ball, an apple, a spoon's bowl) shows a camera about half its surface: a box around that half is
+# half as deep as the part. An upright ellipsoid (vertical axis, any yaw) fit to the points completes it, when the
+# points lie on it this many times closer than on the box's faces (measured: balls, apples and a spoon's bowl 0.04-0.1;
+# a lying capsule, which is no ellipsoid and must keep its box, 0.33-0.36; boxes above 1).
+ELLIPSOID_GAIN = 0.2
+ELLIPSOID_MIN_POINTS = 40  # 5 per unknown of the fit: fewer points fit some quadric exactly
+# The same for an elongated part with a round cross-section (a lying carrot, a can): a circle fit to the points of
+# its middle, across its longest axis (measured: capsules and cans 0.04-0.18; boxes and bars above 0.3).
+CYLINDER_GAIN = 0.25
+UP = np.array([0.0, 0.0, 1.0])
 
 
 class DegenerateCloudError(RmdataError, ValueError):
@@ -38,6 +74,23 @@ def _canonical_sign(v: np.ndarray, prefer_up: bool = False) -> np.ndarray:
     a = np.abs(v)
     k = int(np.flatnonzero(a >= a.max() - 1e-9)[0])
     return v if v[k] > 0 else -v
+
+
+def _sign_undecided(v: np.ndarray, prefer_up: bool) -> bool:
+    """The sign rule is close to choosing the other way (a tiny turn would flip it)."""
+    if prefer_up:
+        if abs(abs(v[2]) - np.sqrt(0.5)) < SIGN_MARGIN / 2:
+            return True
+        if abs(v[2]) >= np.sqrt(0.5):
+            return False
+    a = np.sort(np.abs(v))
+    return bool(a[2] - a[1] < SIGN_MARGIN)
+
+
+def _signed(v: np.ndarray, ref: np.ndarray | None, prefer_up: bool) -> np.ndarray:
+    if ref is not None and _sign_undecided(v, prefer_up):
+        return v if float(v @ ref) > 0 else -v
+    return _canonical_sign(v, prefer_up)
 
 
 def _min_area_rect_axis(centered: np.ndarray, normal: np.ndarray) -> np.ndarray:
@@ -54,32 +107,192 @@ def _min_area_rect_axis(centered: np.ndarray, normal: np.ndarray) -> np.ndarray:
         hull = xy[ConvexHull(xy).vertices]
     except (QhullError, ValueError):
         hull = xy
-    best = None
-    for i in range(len(hull)):
-        edge = hull[(i + 1) % len(hull)] - hull[i]
-        n = np.linalg.norm(edge)
-        if n < 1e-12:
-            continue
-        u = edge / n
-        v = np.array([-u[1], u[0]])
-        a, b = hull @ u, hull @ v
-        du, dv = a.max() - a.min(), b.max() - b.min()
+    edges = np.roll(hull, -1, axis=0) - hull
+    lengths = np.linalg.norm(edges, axis=1)
+    d = np.array([1.0, 0.0])
+    if (lengths >= 1e-12).any():
+        u = edges[lengths >= 1e-12] / lengths[lengths >= 1e-12, None]  # every hull edge's direction, at once
+        v = np.stack([-u[:, 1], u[:, 0]], axis=1)
+        a, b = u @ hull.T, v @ hull.T
+        du, dv = np.ptp(a, axis=1), np.ptp(b, axis=1)
         area = du * dv
-        if best is None or area < best[0] - 1e-15:
-            best = (area, u if du >= dv else v)
-    d = best[1] if best is not None else np.array([1.0, 0.0])
+        i = int(np.flatnonzero(area <= area.min() + 1e-15)[0])  # the first of equal rectangles, as edges go round
+        d = u[i] if du[i] >= dv[i] else v[i]
     return d[0] * e1 + d[1] * e2
 
 
-def part_from_points(name: str, points: np.ndarray, *, source: str = "points") -> Part:
-    """PCA of an (N, 3) cloud into a Part: center, (l, w, h) extents and the three unit axes.
+def _rect_frame(centered: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """Rows: the minimum-area rectangle's long side, its short side, the normal."""
+    a = _min_area_rect_axis(centered, normal)
+    a = a - normal * float(a @ normal)
+    a /= np.linalg.norm(a)
+    return np.stack([a, np.cross(normal, a), normal])
 
-    ``center`` is the centre of the cloud's box in the PCA frame (not the mean, which is biased toward dense faces);
-    l, w, h are the extents along longitudinal, binormal and normal. When PCA leaves the axes undetermined (the two
-    largest eigenvalues within ``ISOTROPIC_RATIO``, as for a cube) the in-plane axes come from the minimum-area
-    bounding rectangle, and when all three are, the normal is the world's up axis (parts rest under gravity).
-    When a gravity-aligned box (normal = +z, in-plane axes from the footprint) encloses the points in less than
-    ``GRAVITY_BOX_GAIN`` of the PCA box's volume — a camera's partial view of a box tilts PCA's axes — it is used.
+
+class _Box:
+    """The tight box of a centred cloud in a frame (rows = axes), and how far its points lie from its faces."""
+
+    def __init__(self, centered: np.ndarray, frame: np.ndarray):
+        self.frame = frame
+        local = centered @ frame.T
+        self.lo, self.hi = local.min(axis=0), local.max(axis=0)
+        self.ext = self.hi - self.lo
+        # Every point is inside its tight box; on a face when its distance to the nearest face is ~0.
+        self.face_dist = float(np.median(np.minimum(local - self.lo, self.hi - local).min(axis=1)))
+        self.volume = float(np.prod(np.maximum(self.ext, 1e-3)))  # a flat sheet still compares by its area
+
+
+def _candidate_frames(centered: np.ndarray, evals: np.ndarray, evecs: np.ndarray) -> list[np.ndarray]:
+    """Frames (rows = axes, any order) to fit a box in, in order of preference among equally good fits."""
+    scale = float(evals[-1])
+    gravity = _rect_frame(centered, UP)
+    if evals[1] / scale > ISOTROPIC_RATIO:
+        # The two largest eigenvalues are nearly equal (a cube, a square, a disc): PCA's in-plane axes are then
+        # arbitrary; keep its normal (gravity's when all three are nearly equal) and take the in-plane axes from
+        # the minimum-area rectangle, which follows the faces.
+        normal = UP if evals[0] / scale > ISOTROPIC_RATIO else evecs[:, 0]
+        return [gravity, _rect_frame(centered, normal)]
+    pca = np.stack([evecs[:, 2], np.cross(evecs[:, 0], evecs[:, 2]), evecs[:, 0]])
+    return [gravity, pca, _rect_frame(centered, evecs[:, 0])]
+
+
+def _upright_ellipsoid(centered: np.ndarray, box: _Box) -> tuple[np.ndarray, np.ndarray, np.ndarray, float] | None:
+    """An ellipsoid with a vertical axis fit to the points: (frame rows, centre, extents, median distance of the
+    points to its surface), or None when the points do not describe one (a flat face, a box's corner).
+
+    Algebraic fit a x² + b y² + c xy + d z² + e x + f y + g z + h = 0 (the null vector of the design matrix), its
+    distances first-order (Sampson). The in-plane axes are the quadric's, or the box's where it is round in plane
+    (a ball: every yaw fits; the box's frame is the one the tracker keeps)."""
+    s = float(box.ext.max())
+    u = centered / s  # unit scale: a conditioned design matrix
+    x, y, z = u.T
+    M = np.stack([x * x, y * y, x * y, z * z, x, y, z, np.ones_like(x)], axis=1)
+    theta = np.linalg.eigh(M.T @ M)[1][:, 0]  # the null vector (least squares): 8x8, not an SVD of N x 8
+    A = np.array([[theta[0], theta[2] / 2, 0.0], [theta[2] / 2, theta[1], 0.0], [0.0, 0.0, theta[3]]])
+    if theta[3] < 0:
+        A, theta = -A, -theta
+    plane, vec = np.linalg.eigh(A[:2, :2])  # the horizontal block alone: a ball's equal eigenvalues stay apart
+    if min(plane.min(), theta[3]) <= 1e-9 * max(plane.max(), theta[3]):
+        return None  # not an ellipsoid (a hyperboloid, a cylinder, a plane)
+    c0 = -0.5 * np.linalg.solve(A, theta[4:7])
+    K = float(c0 @ A @ c0 - theta[7])
+    if K <= 0:
+        return None
+    d = u - c0
+    grad = 2 * np.linalg.norm(d @ A, axis=1)
+    dist = float(np.median(np.abs(np.einsum("ij,jk,ik->i", d, A, d) - K) / np.maximum(grad, 1e-12))) * s
+    vertical = bool(abs(box.frame[:, 2]).max() > 1 - 1e-9)
+    if vertical and plane.max() <= TIE_RATIO ** 2 * plane.min():
+        frame = box.frame.copy()
+    else:
+        frame = np.stack([[*vec[:, 0], 0.0], [*vec[:, 1], 0.0], UP])
+    ext = 2 * s * np.sqrt(K / np.einsum("ij,jk,ik->i", frame, A, frame))
+    seen = np.ptp(centered @ frame.T, axis=0)
+    # A camera sees at least about half of a round part: a completion that more than doubles what is seen, or that
+    # does not hold what is seen, is not this part's.
+    if np.any(ext < seen - 0.002) or np.any(ext > 2.2 * seen + 0.002):
+        return None
+    return frame, c0 * s, ext, dist
+
+
+def _round_section(centered: np.ndarray, box: _Box) -> tuple[np.ndarray, np.ndarray, float, float] | None:
+    """A circle across the box's longest axis fit to the points of the middle 60 % of its length (the ends may be
+    caps): (centre offset in the box frame, extents, median distance to the circle, median distance to the box's
+    four side faces), or None when the box is not elongated or the circle cannot be the part's."""
+    k = int(np.argmax(box.ext))
+    o = [j for j in range(3) if j != k]
+    if box.ext[k] <= TIE_RATIO * box.ext[o].max():
+        return None
+    local = centered @ box.frame.T
+    mid = local[np.abs(local[:, k] - (box.lo[k] + box.hi[k]) / 2) < 0.3 * box.ext[k]]
+    if len(mid) < ELLIPSOID_MIN_POINTS:
+        return None
+    a, b = mid[:, o[0]], mid[:, o[1]]
+    D, E, F = np.linalg.lstsq(np.stack([a, b, np.ones_like(a)], 1), -(a * a + b * b), rcond=None)[0]
+    ca, cb = -D / 2, -E / 2
+    r = float(np.sqrt(max(ca * ca + cb * cb - F, 0.0)))
+    seen = box.ext[o].max()
+    # Seen from any side, a round section shows at least 1/sqrt(2) of its diameter along one of the box's axes.
+    if not seen - 0.002 <= 2 * r <= np.sqrt(2) * seen + 0.002:
+        return None
+    dist = float(np.median(np.abs(np.hypot(a - ca, b - cb) - r)))
+    lo, hi = box.lo[o], box.hi[o]
+    side = float(np.median(np.minimum.reduce([a - lo[0], hi[0] - a, b - lo[1], hi[1] - b])))
+    lo_k, hi_k = box.lo[k], box.hi[k]
+    rho = np.hypot(local[:, o[0]] - ca, local[:, o[1]] - cb)
+    for sgn in (-1.0, 1.0):
+        # A rounded end (a capsule's cap) whose pole the camera cannot see: its points nearer to the axis than the
+        # side (rho < 0.9 r) put the cap's centre, one radius inside the end, at one place; a flat end's do not.
+        cap = (sgn * (local[:, k] - (lo_k + hi_k) / 2) > 0.3 * box.ext[k]) & (rho < 0.9 * r)
+        if cap.sum() >= 10:
+            centre = local[cap, k] - sgn * np.sqrt(r * r - rho[cap] ** 2)
+            if np.median(np.abs(centre - np.median(centre))) < 0.05 * r:
+                end = float(np.median(centre)) + sgn * r
+                if sgn > 0:
+                    hi_k = min(max(hi_k, end), box.hi[k] + r)
+                else:
+                    lo_k = max(min(lo_k, end), box.lo[k] - r)
+    offset, ext = (box.lo + box.hi) / 2, box.ext.copy()
+    offset[o], ext[o] = (ca, cb), 2 * r
+    offset[k], ext[k] = (lo_k + hi_k) / 2, hi_k - lo_k
+    return offset, ext, dist, side
+
+
+def _matching(frame: np.ndarray, prior: Part) -> list[int] | None:
+    """Which axis of ``frame`` (rows) each of the prior's (longitudinal, binormal, normal) is, if every one is within
+    FOLLOW_DEG of a distinct one; None when the part turned (or the frames do not correspond)."""
+    P = np.stack([prior.longitudinal, prior.binormal, prior.normal])
+    C = np.abs(frame @ P.T)  # C[i, j] = |cos(axis i, prior axis j)|
+    order = [int(np.argmax(C[:, j])) for j in range(3)]
+    if len(set(order)) < 3 or min(C[order[j], j] for j in range(3)) < np.cos(np.radians(FOLLOW_DEG)):
+        return None
+    return order
+
+
+def _holds_convention(size: np.ndarray) -> bool:
+    """l is the largest extent and h the smallest, up to ties (TIE_RATIO)."""
+    l, w, h = size
+    return bool(TIE_RATIO * l >= max(w, h) and h <= TIE_RATIO * min(l, w))
+
+
+def _fixed_order(frame: np.ndarray, ext: np.ndarray) -> list[int]:
+    """(longitudinal, binormal, normal) indices by extent; among tied extents, the normal is the most vertical and
+    the longitudinal the one nearest to world x (then y), so that a cube resting on the table gets normal = up."""
+    low = [k for k in range(3) if ext[k] <= TIE_RATIO * ext.min() + 1e-12]
+    n = min(low, key=lambda k: (-round(abs(frame[k, 2]), 9), ext[k], k))
+    a, b = (k for k in range(3) if k != n)
+    if max(ext[a], ext[b]) <= TIE_RATIO * min(ext[a], ext[b]):
+        lon = min((a, b), key=lambda k: (-round(abs(frame[k, 0]), 9), -round(abs(frame[k, 1]), 9), k))
+    else:
+        lon = a if ext[a] > ext[b] else b
+    return [lon, a + b - lon, n]
+
+
+def _label(frame: np.ndarray, ext: np.ndarray, prior: Part | None) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                                            np.ndarray]:
+    """(longitudinal, binormal, normal, size) of a box: last round's labelling and signs where the part did not turn
+    and they still hold the convention up to ties, else the fixed rule and the sign rule."""
+    order = _matching(frame, prior) if prior is not None else None
+    if order is not None and not _holds_convention(ext[order]):
+        order = None
+    if order is None:
+        order, ref_l, ref_n = _fixed_order(frame, ext), None, None
+    else:
+        ref_l, ref_n = prior.longitudinal, prior.normal
+    lon = _signed(frame[order[0]], ref_l, prefer_up=False)
+    nor = _signed(frame[order[2]], ref_n, prefer_up=True)
+    nor = nor - lon * float(nor @ lon)  # exact orthogonality against rounding
+    nor /= np.linalg.norm(nor)
+    return lon, np.cross(lon, nor), nor, ext[order]
+
+
+def part_from_points(name: str, points: np.ndarray, *, source: str = "points", prior: Part | None = None) -> Part:
+    """The box of an (N, 3) cloud of a part's visible surface as a Part: center, (l, w, h) extents and the three
+    unit axes (see the module docstring for the fit and the conventions).
+
+    ``center`` is the centre of the box (not the mean, which is biased toward dense faces). ``prior``, the part's box
+    of the last round (same part, same camera): when the part did not turn, its choice among symmetry-equivalent
+    axes and signs is kept, and so is its frame itself when that fits the new points as well (a round footprint).
     """
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
@@ -97,31 +310,38 @@ def part_from_points(name: str, points: np.ndarray, *, source: str = "points") -
         raise DegenerateCloudError(
             f"part {name!r}: the points are {'all the same' if evals[-1] <= 1e-14 else 'collinear'}; "
             "no plane, so no normal axis")
-    up = np.array([0.0, 0.0, 1.0])
-    if evals[1] / scale > ISOTROPIC_RATIO:
-        # The two largest eigenvalues are nearly equal (a cube, a square, a disc): PCA's in-plane axes are then
-        # arbitrary, so keep the normal (gravity's when all three are nearly equal) and take the in-plane axes from
-        # the minimum-area bounding rectangle, which follows the faces.
-        normal = up if evals[0] / scale > ISOTROPIC_RATIO else _canonical_sign(evecs[:, 0], prefer_up=True)
-        longitudinal = _canonical_sign(_min_area_rect_axis(centered, normal))
-    else:
-        longitudinal = _canonical_sign(evecs[:, 2])
-        normal = _canonical_sign(evecs[:, 0], prefer_up=True)
-    normal = normal - longitudinal * float(normal @ longitudinal)
-    normal /= np.linalg.norm(normal)
-    # A camera sees only the faces turned toward it: the PCA of a box's top and front faces tilts its axes toward the
-    # camera. A gravity-aligned box (normal up, in-plane axes from the footprint's minimum-area rectangle) then fits
-    # the points much tighter; take it when it does, so that a partly seen cube still gets its true faces.
-    g_long = _canonical_sign(_min_area_rect_axis(centered, up))
-    if _box_volume(centered, g_long, up) < GRAVITY_BOX_GAIN * _box_volume(centered, longitudinal, normal):
-        longitudinal, normal = g_long, up.copy()
-    binormal = np.cross(longitudinal, normal)
-    frame = np.stack([longitudinal, binormal, normal])  # rows
-    local = centered @ frame.T
-    lo, hi = local.min(axis=0), local.max(axis=0)
-    center = mean + frame.T @ ((lo + hi) / 2)
-    return Part(name=name, center=center, size=hi - lo, longitudinal=longitudinal, normal=normal,
-                binormal=binormal, n_points=len(pts), source=source)
+    boxes = [_Box(centered, f) for f in _candidate_frames(centered, evals, evecs)]
+    best_dist = min(b.face_dist for b in boxes)
+    box = next(b for b in boxes if b.face_dist <= best_dist + FACE_TOL)
+    if prior is not None:
+        kept = _Box(centered, np.stack([prior.longitudinal, prior.binormal, prior.normal]))
+        if kept.face_dist <= box.face_dist + FACE_TOL and kept.volume <= PRIOR_VOLUME_GAIN * box.volume:
+            box = kept
+    frame, center, ext = box.frame, mean + box.frame.T @ ((box.lo + box.hi) / 2), box.ext
+    round_fit = _upright_ellipsoid(centered, box) if len(pts) >= ELLIPSOID_MIN_POINTS else None
+    section = _round_section(centered, box)
+    if round_fit is not None and round_fit[3] < ELLIPSOID_GAIN * box.face_dist:
+        frame, center, ext = round_fit[0], mean + round_fit[1], round_fit[2]
+    elif section is not None and section[2] < CYLINDER_GAIN * section[3]:
+        center, ext = mean + box.frame.T @ section[0], section[1]
+    lon, bin_, nor, size = _label(frame, ext, prior)
+    return Part(name=name, center=center, size=size, longitudinal=lon, normal=nor, binormal=bin_,
+                n_points=len(pts), source=source)
+
+
+def follow_prior(prior: Part, part: Part) -> Part:
+    """``part`` (any box: an exact one standing in for a hidden part) labelled as ``prior`` was, where it did not
+    turn: the same axes, permuted and signed as last round's, so that the table does not flip with its source."""
+    frame = np.stack([part.longitudinal, part.binormal, part.normal])
+    lon, bin_, nor, size = _label(frame, np.asarray(part.size, dtype=np.float64), prior)
+    return replace(part, size=size, longitudinal=lon, normal=nor, binormal=bin_)
+
+
+def share_inside(points: np.ndarray, part: Part, margin: float) -> float:
+    """Share of the points within ``margin`` (m) of the inside of the part's box."""
+    frame = np.stack([part.longitudinal, part.binormal, part.normal])
+    local = np.abs((np.asarray(points, dtype=np.float64) - part.center) @ frame.T)
+    return float(np.mean(np.all(local <= np.asarray(part.size) / 2 + margin, axis=1))) if len(local) else 0.0
 
 
 def part_from_box(name: str, points: np.ndarray, R: np.ndarray, source: str = "mesh") -> Part:

@@ -35,7 +35,8 @@ class Part:
     normal: np.ndarray
     binormal: np.ndarray
     n_points: int = 0
-    # "points" (segmented depth cloud, PCA) or "mesh" (exact collision mesh, PCA of its vertices)
+    # "points" (segmented depth cloud), "points-occluded" (the same, but the part is partly hidden by the robot or
+    # another part, or cut by the image border: a rougher estimate), or "mesh" (exact collision mesh)
     source: str = "points"
 
     def __post_init__(self) -> None:

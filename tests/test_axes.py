@@ -1,4 +1,6 @@
-"""PCA axes (part_from_points), the paper's rotation formula and the frame/quaternion/Euler helpers.
+"""Box fits (part_from_points), the axis convention and its tracking across rounds (``prior``, ``follow_prior``).
+The rotation formula and the frame/quaternion/Euler helpers are in test_rotations.py, the per-simulator tracker in
+tests/sim/test_parts.py.
 
 Expected values come from the construction of each synthetic cloud (a box or cylinder built in its own frame, then
 rotated by a scipy Rotation with a fixed seed and translated), never from the code under test.
@@ -6,25 +8,13 @@ rotated by a scipy Rotation with a fixed seed and translated), never from the co
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from rmdata.axes import (
-    DegenerateCloudError,
-    _canonical_sign,
-    angle_between_deg,
-    axes_from_matrix,
-    frame_from_axes,
-    matrix_to_euler_xyz,
-    matrix_to_quat_wxyz,
-    part_from_points,
-    quat_wxyz_to_matrix,
-    rotation_from_axes,
-)
+from rmdata.axes import TIE_RATIO, DegenerateCloudError, _canonical_sign, follow_prior, part_from_points
 from rmdata.errors import RmdataError
+from rmdata.records import Part
 
 SQRT_HALF = np.sqrt(0.5)
 
@@ -320,6 +310,237 @@ def test_flat_sheet_zero_thickness_is_fine():
 
 
 # --------------------------------------------------------------------------------------------------------------------
+# What a camera sees: only the surface turned toward it. Faces are sampled as a depth camera's pixel grid would (density
+# by projected area), with 0.3 mm of depth noise along the line of sight.
+
+def seen_box(size, Q, t, view, rng, n=500, noise=3e-4):
+    """Points on the faces of the box (size in its own x, y, z; rotation Q, centre t) that face ``view`` (unit vector
+    from the box toward the camera)."""
+    half = np.asarray(size, float) / 2
+    faces = [(k, sgn) for k in range(3) for sgn in (1.0, -1.0) if sgn * (Q[:, k] @ view) > 0.05]
+    weight = np.array([np.prod(np.delete(2 * half, k)) * sgn * (Q[:, k] @ view) for k, sgn in faces])
+    out = []
+    for (k, sgn), m in zip(faces, rng.multinomial(n, weight / weight.sum()), strict=True):
+        local = rng.uniform(-half, half, size=(m, 3))
+        local[:, k] = sgn * half[k]
+        out.append(local)
+    pts = np.vstack(out) @ Q.T + t
+    return pts + rng.normal(0.0, noise, size=(len(pts), 1)) * view
+
+
+def view_from(azimuth_deg, elevation_deg):
+    a, e = np.radians(azimuth_deg), np.radians(elevation_deg)
+    return np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
+
+
+def yaw(deg):
+    return Rotation.from_euler("z", deg, degrees=True).as_matrix()
+
+
+def angle_deg(a, b):
+    """Sign-free angle between two directions."""
+    return float(np.degrees(np.arccos(np.clip(abs_cos(a, b), 0.0, 1.0))))
+
+
+CUBE = 0.04
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_a_cube_seen_from_a_corner_is_a_4cm_cube_with_its_normal_up(seed):
+    """Three faces seen (the top and two sides). Looking nearly straight at one side, the third is seen at a grazing
+    angle (a few points): PCA of the top and that side tilts its box by ~45 degrees (5.6 x 4.0 x 2.9 cm, the volume
+    of the true box); the points lie on the faces of the true box and inside the tilted one."""
+    rng = np.random.default_rng(seed)
+    psi = rng.uniform(0, 90)
+    # odd seeds: toward a side face, 2-12 degrees off its normal; even seeds: toward a vertical edge
+    off = rng.uniform(2, 12) * rng.choice([-1, 1]) if seed % 2 else 45 + rng.uniform(-20, 20)
+    view = view_from(psi + 90 * rng.integers(4) + off, rng.uniform(40, 60))
+    t = np.array([rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2), CUBE / 2])
+    p = part_from_points("cube", seen_box([CUBE] * 3, yaw(psi), t, view, rng))
+    np.testing.assert_allclose(p.size, CUBE, atol=0.005)
+    assert p.normal @ [0, 0, 1] > np.cos(np.radians(5))
+    assert min(angle_deg(p.longitudinal, yaw(psi)[:, k]) for k in (0, 1)) < 3  # along a face
+    np.testing.assert_allclose(p.center, t, atol=0.003)
+    assert_frame_ok(p)
+    assert_sign_convention(p)
+
+
+UPRIGHT = [  # (x, y, z) extents of upright boxes and what the convention makes of them: (l, w, h), and which of the
+    # box's own axes are longitudinal and normal
+    ((0.30, 0.02, 0.15), (0.30, 0.15, 0.02), 0, 1),  # a board standing on its long edge (a drawer front)
+    ((0.06, 0.06, 0.12), (0.12, 0.06, 0.06), 2, None),  # a tall block: longitudinal up, normal across
+    ((0.20, 0.12, 0.16), (0.20, 0.16, 0.12), 0, 1),  # a gate-like box, taller than deep
+    ((0.10, 0.03, 0.02), (0.10, 0.03, 0.02), 0, 2),  # a bar lying flat: normal up
+]
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("size, want, lon_axis, normal_axis", UPRIGHT)
+def test_the_convention_holds_for_gravity_aligned_boxes(size, want, lon_axis, normal_axis, seed):
+    """Longitudinal = largest extent, normal = smallest, size in that order: also when the box is the gravity-aligned
+    one (whose vertical axis need not be the smallest)."""
+    rng = np.random.default_rng(40 + seed)
+    psi = rng.uniform(-80, 80)
+    Q = yaw(psi)
+    view = view_from(psi + rng.choice([30, 60, 120, 150, -30, -60]), rng.uniform(25, 55))
+    t = np.array([0.1, 0.0, size[2] / 2])
+    p = part_from_points("box", seen_box(size, Q, t, view, rng, n=1500))
+    np.testing.assert_allclose(p.size, want, atol=0.004)
+    assert p.size[0] >= p.size[1] >= p.size[2]
+    assert angle_deg(p.longitudinal, Q[:, lon_axis]) < 3
+    if normal_axis is not None:
+        assert angle_deg(p.normal, Q[:, normal_axis]) < 3
+    else:  # the two equal extents: the normal is across the block
+        assert abs(p.normal[2]) < 0.05
+    assert_frame_ok(p)
+    assert_sign_convention(p)
+
+
+def test_tied_extents_give_the_normal_to_the_most_vertical_axis():
+    # A box 4.2 x 4.0 x 3.9 cm lying on its 4.2 x 3.9 face: its extents are tied (within TIE_RATIO), so the normal
+    # is the vertical axis even though it is not the smallest.
+    assert 0.042 <= TIE_RATIO * 0.039
+    rng = np.random.default_rng(5)
+    Q = yaw(20) @ Rotation.from_euler("x", 90, degrees=True).as_matrix()  # local y (4.0 cm) now vertical
+    p = part_from_points("block", seen_box([0.042, 0.040, 0.039], Q, [0, 0, 0.02], view_from(0, 40), rng))
+    assert p.normal @ [0, 0, 1] > 0.999
+    assert p.size[2] == pytest.approx(0.040, abs=0.002)
+
+
+# --------------------------------------------------------------------------------------------------------------------
+# Round parts: a camera sees about half of a ball; the box of that half is half as deep.
+
+def seen_ellipsoid(radii, Q, t, view, rng, n=600, noise=3e-4):
+    u = rng.normal(size=(20 * n, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    normal_local = u / np.asarray(radii)  # the outward normal of the ellipsoid at radii * u, in its frame
+    seen = (normal_local @ Q.T) @ view > 0
+    pts = (u[seen][:n] * np.asarray(radii)) @ Q.T + t
+    return pts + rng.normal(0.0, noise, size=(len(pts), 1)) * view
+
+
+def seen_capsule(length, radius, Q, t, view, rng, n=800):
+    pts = cylinder_surface(length, radius, 4 * n, rng)
+    pts = pts[np.abs(pts[:, 0]) < length / 2 - 1e-9]  # the side only, then two hemispherical caps
+    caps = rng.normal(size=(2 * n, 3))
+    caps = radius * caps / np.linalg.norm(caps, axis=1, keepdims=True)
+    caps[:, 0] = np.where(caps[:, 0] > 0, caps[:, 0] + length / 2, caps[:, 0] - length / 2)
+    local = np.vstack([pts, caps])
+    axis = np.clip(local[:, 0], -length / 2, length / 2)
+    normal_local = local - np.stack([axis, np.zeros_like(axis), np.zeros_like(axis)], 1)
+    keep = (normal_local @ Q.T) @ view > 0
+    return rng.permutation(local[keep])[:n] @ Q.T + t
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("radii", [(0.03, 0.03, 0.03), (0.021, 0.021, 0.018), (0.028, 0.02, 0.01)],
+                         ids=["ball", "apple", "spoon bowl"])
+def test_a_round_part_is_completed_behind_what_the_camera_sees(radii, seed):
+    rng = np.random.default_rng(seed)
+    psi = rng.uniform(-90, 90)
+    t = np.array([0.1, -0.1, radii[2]])
+    p = part_from_points("round", seen_ellipsoid(radii, yaw(psi), t, view_from(rng.uniform(0, 360), 40), rng))
+    np.testing.assert_allclose(p.center, t, atol=0.002)
+    np.testing.assert_allclose(np.sort(p.size), np.sort(2 * np.asarray(radii)), atol=0.003)
+    assert p.normal @ [0, 0, 1] > np.cos(np.radians(3))
+    if radii[0] > TIE_RATIO * radii[1]:  # an elongated one: its long axis is measured
+        assert angle_deg(p.longitudinal, yaw(psi)[:, 0]) < 3
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_lying_capsule_keeps_its_box(seed):
+    """A capsule is no ellipsoid: seen from the side its whole length shows, and no completion may stretch it; across
+    it, the hidden underside is completed from the round section."""
+    rng = np.random.default_rng(seed)
+    psi = rng.uniform(-90, 90)
+    Q = yaw(psi)
+    p = part_from_points("carrot", seen_capsule(0.088, 0.012, Q, [0.0, 0.1, 0.012],
+                                                view_from(psi + rng.uniform(60, 120), 40), rng))
+    assert p.size[0] == pytest.approx(0.112, abs=0.005)
+    np.testing.assert_allclose(p.size[1:], 0.024, atol=0.0015)
+    np.testing.assert_allclose(p.center, [0.0, 0.1, 0.012], atol=0.0015)
+    assert angle_deg(p.longitudinal, Q[:, 0]) < 2
+    assert p.normal @ [0, 0, 1] > 0.99
+
+
+# --------------------------------------------------------------------------------------------------------------------
+# Tracking: last round's part (``prior``) keeps the choice among symmetry-equivalent axes and signs; a real turn is
+# followed.
+
+def test_a_cube_turned_across_45_degrees_keeps_its_face_as_longitudinal():
+    rng = np.random.default_rng(1)
+    view = view_from(200, 40)
+    first = part_from_points("cube", seen_box([CUBE] * 3, yaw(44), [0, 0, 0.02], view, rng))
+    assert angle_deg(first.longitudinal, yaw(44)[:, 0]) < 1  # the face nearest to world x
+    again = seen_box([CUBE] * 3, yaw(46), [0, 0, 0.02], view, rng)
+    fresh = part_from_points("cube", again)
+    assert angle_deg(fresh.longitudinal, yaw(46)[:, 1]) < 1  # on its own, the other face is now nearest to x
+    kept = part_from_points("cube", again, prior=first)
+    assert angle_deg(kept.longitudinal, yaw(46)[:, 0]) < 1  # tracked: the same face, turned by 2 degrees
+    assert kept.longitudinal @ first.longitudinal > 0.99 and kept.normal @ first.normal > 0.99
+    np.testing.assert_allclose(kept.size, CUBE, atol=0.003)
+
+
+def test_a_symmetric_re_estimate_keeps_the_labelling_of_last_round():
+    # The same cube, its box re-estimated with the two in-plane axes swapped and w now slightly the larger: the
+    # earlier labelling holds the convention up to ties, so it stays.
+    prior = Part("cube", [0, 0, 0.02], [0.0405, 0.0398, 0.0401], [1, 0, 0], [0, 0, 1], [0, -1, 0])
+    swapped = Part("cube", [0, 0, 0.02], [0.0404, 0.0399, 0.0400], [0, -1, 0], [0, 0, 1], [-1, 0, 0])
+    kept = follow_prior(prior, swapped)
+    np.testing.assert_allclose(kept.longitudinal, [1, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(kept.normal, [0, 0, 1], atol=1e-12)
+    np.testing.assert_allclose(kept.binormal, [0, -1, 0], atol=1e-12)
+    np.testing.assert_allclose(kept.size, [0.0399, 0.0404, 0.0400], atol=1e-12)  # the sizes go with their axes
+    # not equivalent: a bar turned by 90 degrees is not relabelled to keep last round's longitudinal
+    bar = Part("bar", [0, 0, 0.01], [0.10, 0.03, 0.02], [1, 0, 0], [0, 0, 1], [0, -1, 0])
+    turned = Part("bar", [0, 0, 0.01], [0.10, 0.03, 0.02], [0, 1, 0], [0, 0, 1], [1, 0, 0])
+    out = follow_prior(bar, turned)
+    np.testing.assert_allclose(out.longitudinal, [0, 1, 0], atol=1e-12)
+    np.testing.assert_allclose(out.size, [0.10, 0.03, 0.02], atol=1e-12)
+
+
+def test_a_tracked_axis_keeps_its_sign_where_the_sign_rule_flips():
+    # A bar at 134 degrees points to +y (its largest component); at 136 degrees the rule would make it point to +x,
+    # reversing it: tracked, it keeps pointing the same way.
+    rng = np.random.default_rng(2)
+    view = view_from(-60, 40)
+    first = part_from_points("bar", seen_box([0.10, 0.03, 0.02], yaw(134), [0, 0, 0.01], view, rng))
+    assert first.longitudinal[1] > 0
+    pts = seen_box([0.10, 0.03, 0.02], yaw(136), [0, 0, 0.01], view, rng)
+    assert part_from_points("bar", pts).longitudinal[0] > 0
+    kept = part_from_points("bar", pts, prior=first)
+    assert kept.longitudinal @ first.longitudinal > 0.99 and angle_deg(kept.longitudinal, yaw(136)[:, 0]) < 1
+    assert_frame_ok(kept)
+
+
+@pytest.mark.parametrize("turn", [30.0, 60.0, 90.0])
+def test_a_real_turn_is_followed(turn):
+    rng = np.random.default_rng(3)
+    view = view_from(-150, 40)
+    first = part_from_points("bar", seen_box([0.10, 0.03, 0.02], yaw(10), [0, 0, 0.01], view, rng))
+    pts = seen_box([0.10, 0.03, 0.02], yaw(10 + turn), [0, 0, 0.01], view, rng)
+    turned = part_from_points("bar", pts, prior=first)
+    assert angle_deg(turned.longitudinal, yaw(10 + turn)[:, 0]) < 1
+    np.testing.assert_allclose(turned.size, [0.10, 0.03, 0.02], atol=0.003)
+    # a cube turned by 30 degrees: its faces are followed, not last round's directions
+    cube0 = part_from_points("cube", seen_box([CUBE] * 3, yaw(0), [0, 0, 0.02], view, rng))
+    cube1 = part_from_points("cube", seen_box([CUBE] * 3, yaw(30), [0, 0, 0.02], view, rng), prior=cube0)
+    assert min(angle_deg(cube1.longitudinal, yaw(30)[:, k]) for k in (0, 1)) < 1.5
+
+
+def test_a_ball_keeps_its_in_plane_axes():
+    # Every yaw fits a ball equally: on its own each estimate picks one; tracked, the first one stays.
+    rng = np.random.default_rng(4)
+    r, view = 0.03, view_from(-120, 40)
+    first = part_from_points("ball", seen_ellipsoid([r] * 3, np.eye(3), [0, 0, r], view, rng))
+    for _ in range(5):
+        nxt = part_from_points("ball", seen_ellipsoid([r] * 3, np.eye(3), [0, 0, r], view, rng), prior=first)
+        assert angle_deg(nxt.longitudinal, first.longitudinal) < 0.5 and nxt.longitudinal @ first.longitudinal > 0
+        np.testing.assert_allclose(nxt.size, 2 * r, atol=0.003)
+        first = nxt
+
+
+# --------------------------------------------------------------------------------------------------------------------
 # Degenerate input
 
 def _degenerate_cases():
@@ -365,177 +586,3 @@ def test_four_points_is_enough():
     p = part_from_points("tetra", np.array([[0, 0, 0], [1, 0, 0], [0, 0.5, 0], [0, 0, 0.2]], float))
     assert p.n_points == 4
     assert_frame_ok(p)
-
-
-# --------------------------------------------------------------------------------------------------------------------
-# rotation_from_axes: R = l l0^T + b b0^T + (l x b)(l0 x b0)^T
-
-@pytest.mark.parametrize("seed", range(20))
-def test_rotation_from_axes_recovers_independent_rotation(seed):
-    Q = rot(1000 + seed)
-    F = rot(2000 + seed)  # a random initial orthonormal pair
-    l0, b0 = F[:, 0], F[:, 1]
-    R = rotation_from_axes(Q @ l0, Q @ b0, l0, b0)
-    np.testing.assert_allclose(R, Q, atol=1e-12)
-
-
-@pytest.mark.parametrize("seed", range(10))
-def test_rotation_from_axes_is_proper_rotation_mapping_axes(seed):
-    A, B = rot(3000 + seed), rot(4000 + seed)
-    l, b, l0, b0 = A[:, 0], A[:, 2], B[:, 1], B[:, 0]
-    R = rotation_from_axes(l, b, l0, b0)
-    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
-    assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-12)
-    np.testing.assert_allclose(R @ l0, l, atol=1e-12)
-    np.testing.assert_allclose(R @ b0, b, atol=1e-12)
-    np.testing.assert_allclose(R @ np.cross(l0, b0), np.cross(l, b), atol=1e-12)
-
-
-@pytest.mark.parametrize("seed", range(5))
-def test_rotation_from_axes_identity(seed):
-    F = rot(5000 + seed)
-    np.testing.assert_allclose(rotation_from_axes(F[:, 0], F[:, 1], F[:, 0], F[:, 1]), np.eye(3), atol=1e-12)
-
-
-def test_rotation_from_axes_top_down_yaw_example():
-    # gripper pointing down with fingers opening along y; turn the fingers to open along x: -90 deg about z
-    R = rotation_from_axes([0, 0, -1], [1, 0, 0], [0, 0, -1], [0, 1, 0])
-    np.testing.assert_allclose(R, Rotation.from_euler("z", -90, degrees=True).as_matrix(), atol=1e-12)
-
-
-def test_rotation_from_axes_normalises_lengths_and_rejects_zero():
-    Q, F = rot(11), rot(12)
-    l0, b0 = F[:, 0], F[:, 1]
-    R = rotation_from_axes(3.0 * (Q @ l0), 0.5 * (Q @ b0), 2.0 * l0, 7.0 * b0)
-    np.testing.assert_allclose(R, Q, atol=1e-12)
-    with pytest.raises(ValueError, match="zero length"):
-        rotation_from_axes([0, 0, 0], [0, 1, 0], [0, 0, -1], [0, 1, 0])
-
-
-@pytest.mark.parametrize("seed", range(6))
-def test_rotation_from_axes_composes_with_gripper_frames(seed):
-    """R_goal = rotation_from_axes(l, b, l0, b0) @ frame(l0, b0) must be the goal frame (how the simulator uses it)."""
-    A, B = rot(6000 + seed), rot(7000 + seed)
-    l, b, l0, b0 = A[:, 2], A[:, 1], B[:, 2], B[:, 1]
-    np.testing.assert_allclose(rotation_from_axes(l, b, l0, b0) @ frame_from_axes(l0, b0), frame_from_axes(l, b),
-                               atol=1e-12)
-
-
-# --------------------------------------------------------------------------------------------------------------------
-# frames, quaternions, Euler angles
-
-def test_frame_from_axes_top_down_grasp():
-    R = frame_from_axes([0, 0, -1], [0, 1, 0])
-    np.testing.assert_allclose(R, [[-1, 0, 0], [0, 1, 0], [0, 0, -1]], atol=1e-15)  # x = y cross z = -x_world
-
-
-@pytest.mark.parametrize("seed", range(10))
-def test_frame_and_axes_are_inverse(seed):
-    R = rot(8000 + seed)
-    l, b = axes_from_matrix(R)
-    np.testing.assert_allclose(l, R[:, 2], atol=0)
-    np.testing.assert_allclose(b, R[:, 1], atol=0)
-    np.testing.assert_allclose(frame_from_axes(l, b), R, atol=1e-12)
-    F = frame_from_axes(l, b)
-    assert np.linalg.det(F) == pytest.approx(1.0, abs=1e-12)
-    l2, b2 = axes_from_matrix(frame_from_axes(2 * l, 3 * b))
-    np.testing.assert_allclose(l2, l, atol=1e-12)
-    np.testing.assert_allclose(b2, b, atol=1e-12)
-    # axes_from_matrix returns copies, not views
-    l[0] += 1.0
-    assert R[0, 2] != l[0]
-
-
-def _rx(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def _ry(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-
-
-def _rz(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-
-
-@pytest.mark.parametrize("angles", [(0.3, -0.7, 1.2), (-2.5, 1.1, -0.4), (0.0, 0.0, 0.0), (3.0, -1.4, 3.1),
-                                    (np.pi / 2, 0.0, 0.0), (0.0, 0.0, -np.pi / 2)])
-def test_euler_xyz_is_intrinsic_rx_ry_rz(angles):
-    a, b, c = angles
-    R = _rx(a) @ _ry(b) @ _rz(c)  # built by hand, independent of scipy
-    np.testing.assert_allclose(matrix_to_euler_xyz(R), angles, atol=1e-12)
-
-
-def _maniskill_rc():
-    # Imported here, not at module level (it pulls in torch and mani_skill); a missing install is an error, not a skip.
-    import torch
-    from mani_skill.utils.geometry import rotation_conversions
-
-    return torch, rotation_conversions
-
-
-def _torch_euler_to_matrix(e):
-    torch, rc = _maniskill_rc()
-    return rc.euler_angles_to_matrix(torch.as_tensor(np.asarray(e), dtype=torch.float64), "XYZ").numpy()
-
-
-@pytest.mark.parametrize("seed", range(25))
-def test_euler_matches_maniskill_pd_ee_pose_convention(seed):
-    R = rot(9000 + seed)
-    e = matrix_to_euler_xyz(R)
-    assert e.shape == (3,)
-    np.testing.assert_allclose(_torch_euler_to_matrix(e), R, atol=1e-12)
-
-
-def test_euler_round_trip_from_maniskill_angles_batch():
-    rng = np.random.default_rng(3)
-    angles = np.column_stack([rng.uniform(-np.pi, np.pi, 40), rng.uniform(-1.5, 1.5, 40),
-                              rng.uniform(-np.pi, np.pi, 40)])
-    Ms = _torch_euler_to_matrix(angles)
-    for ang, M in zip(angles, Ms, strict=True):
-        e = matrix_to_euler_xyz(M)
-        np.testing.assert_allclose(e, ang, atol=1e-10)  # principal range: the angles themselves come back
-        np.testing.assert_allclose(_torch_euler_to_matrix(e), M, atol=1e-12)
-
-
-@pytest.mark.parametrize("pitch", [np.pi / 2, -np.pi / 2])
-def test_euler_gimbal_lock_still_reproduces_matrix(pitch):
-    R = _rx(0.4) @ _ry(pitch) @ _rz(-0.9)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        e = matrix_to_euler_xyz(R)
-    np.testing.assert_allclose(_torch_euler_to_matrix(e), R, atol=1e-9)
-
-
-def test_quaternion_known_values():
-    h = np.sqrt(0.5)
-    q = matrix_to_quat_wxyz(_rz(np.pi / 2))
-    np.testing.assert_allclose(q * np.sign(q[0]), [h, 0, 0, h], atol=1e-12)  # w first
-    np.testing.assert_allclose(quat_wxyz_to_matrix([1, 0, 0, 0]), np.eye(3), atol=1e-15)
-    np.testing.assert_allclose(quat_wxyz_to_matrix([0, 1, 0, 0]), np.diag([1, -1, -1]), atol=1e-15)  # 180 about x
-    np.testing.assert_allclose(quat_wxyz_to_matrix([h, 0, h, 0]), _ry(np.pi / 2), atol=1e-12)
-
-
-@pytest.mark.parametrize("seed", range(10))
-def test_quaternion_round_trip_and_maniskill_agreement(seed):
-    torch, rc = _maniskill_rc()
-    R = rot(10000 + seed)
-    q = matrix_to_quat_wxyz(R)
-    assert np.linalg.norm(q) == pytest.approx(1.0, abs=1e-12)
-    np.testing.assert_allclose(quat_wxyz_to_matrix(q), R, atol=1e-12)
-    np.testing.assert_allclose(quat_wxyz_to_matrix(-q), R, atol=1e-12)
-    qm = rc.matrix_to_quaternion(torch.as_tensor(R, dtype=torch.float64)).numpy()  # pytorch3d: (w, x, y, z)
-    assert min(np.abs(qm - q).max(), np.abs(qm + q).max()) < 1e-10
-    np.testing.assert_allclose(rc.quaternion_to_matrix(torch.as_tensor(q)).numpy(), R, atol=1e-12)
-
-
-@pytest.mark.parametrize("deg", [0.0, 1.0, 30.0, 90.0, 179.0, 180.0])
-def test_angle_between_deg(deg):
-    Ra = rot(77)
-    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
-    Rb = Ra @ Rotation.from_rotvec(np.radians(deg) * axis).as_matrix()
-    assert angle_between_deg(Ra, Rb) == pytest.approx(deg, abs=1e-5)
-    assert angle_between_deg(Rb, Ra) == pytest.approx(deg, abs=1e-5)

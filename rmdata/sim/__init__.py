@@ -1,6 +1,7 @@
 """Simulators behind one seam.
 
 ``simulator.py`` is the seam (``Simulator``, ``Observation``, ``Rewindable``, ``deproject``, ``encode_image``);
+``parts.py`` what both adapters do with a part's pixels (is it partly occluded; its axes tracked across rounds);
 ``rendering.py`` picks and diagnoses the rendering backends (Vulkan for SAPIEN, EGL/OSMesa for MuJoCo) and
 ``doctor.py`` checks them; ``tasks.py`` is the task registry (``TASKS``, ``get_task``) over ``entry.py``'s
 ``TaskEntry``. One sub-package per simulator: ``maniskill/`` and ``metaworld/``, which never import each other.

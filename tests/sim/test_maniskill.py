@@ -48,10 +48,13 @@ def test_scene_parts_from_the_depth_cloud_match_the_true_cubes(sim):
         truth = sim.state()
         assert [p.name for p in scene.parts] == ["red cube", "green cube"]
         for p in scene.parts:
-            assert p.source == "points" and p.n_points >= 50
+            assert p.source in ("points", "points-occluded") and p.n_points >= 50
             assert np.linalg.norm(p.center - np.array(truth[p.name]["position"])) < 0.01
             assert np.allclose(p.size, 0.04, atol=0.01)  # visible faces only: within a centimetre
-            assert p.normal @ [0, 0, 1] > 0.99  # a cube resting on the table
+            if p.source == "points":
+                assert p.normal @ [0, 0, 1] > 0.99  # a cube resting on the table
+            else:  # partly hidden by the other cube: a side may read shorter than the height, and be the normal
+                assert max(abs(v[2]) for v in (p.longitudinal, p.normal, p.binormal)) > 0.99
             for v in (p.longitudinal, p.normal, p.binormal):
                 assert abs(np.linalg.norm(v) - 1) < 1e-9
             # the in-plane axes follow the cube's faces (mod 90 degrees)

@@ -204,7 +204,7 @@ def test_every_part_is_seen_and_non_degenerate(sim):
         scene = sim.scene(sim.reset(seed))
         assert [p.name for p in scene.parts] == list(MW_TASKS[sim.spec.name].parts)
         for p in scene.parts:
-            assert p.source == "points" and p.n_points >= 20, (p.name, p.n_points)
+            assert p.source in ("points", "points-occluded") and p.n_points >= 20, (p.name, p.n_points)
             assert np.all(p.size > 0.005) and np.all(p.size < 0.5)
             for v in (p.longitudinal, p.normal, p.binormal):
                 assert abs(np.linalg.norm(v) - 1) < 1e-9

@@ -196,7 +196,7 @@ def test_every_part_is_seen_and_success_is_false_at_reset(sim):
         assert [p.name for p in scene.parts] == list(entry.parts)
         for p in scene.parts:
             # seen by the camera (not the occlusion fallback), with a real box
-            assert p.source == "points" and p.n_points >= 20, (p.name, p.n_points)
+            assert p.source in ("points", "points-occluded") and p.n_points >= 20, (p.name, p.n_points)
             assert np.all(p.size > 0.002), (p.name, p.size)
         assert not sim.success()
         state = sim.state()
@@ -261,7 +261,7 @@ def test_fresh_physics_makes_an_episode_depend_on_its_seed_only():
         first = end_state(sim, 9)
         end_state(sim, 0)  # an episode in between leaves PhysX contact state behind, unless rebuilt
         assert end_state(sim, 9) == first
-        assert sim.reset(9).rgb.max() > 0 and sim.scene(sim.observe()).parts[0].source == "points"
+        assert sim.reset(9).rgb.max() > 0 and sim.scene(sim.observe()).parts[0].source.startswith("points")
     finally:
         sim.close()
 

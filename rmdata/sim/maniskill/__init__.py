@@ -3,5 +3,6 @@ depth cloud, absolute end-effector moves), the procedural table scenes (``scene_
 and ``drawer.py``), ``simpler.py`` (the SIMPLER real-to-sim variant), and ``tasks.py`` (the registry entries: the
 paper's seven tasks and two of ManiSkill's own).
 
-May import: ``rmdata.sim``'s seam and rendering modules, and the core; never ``rmdata.sim.metaworld``.
+May import: ``rmdata.sim``'s seam, rendering and parts modules, and the core; never
+``rmdata.sim.metaworld``.
 """

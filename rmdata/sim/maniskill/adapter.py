@@ -24,14 +24,16 @@ from rmdata.axes import (
     axes_from_matrix,
     matrix_to_euler_xyz,
     part_from_box,
-    part_from_points,
     quat_wxyz_to_matrix,
     rotation_from_axes,
 )
 from rmdata.errors import RendererError, SimulatorError
 from rmdata.records import GoalPose, GripperPose, Outcome, Part, SceneInfo
+from rmdata.sim.parts import PartTracker, is_occluded, occluded_outline
 from rmdata.sim.rendering import VULKAN_HELP
 from rmdata.sim.simulator import Observation, TaskInfo, deproject
+
+__all__ = ["ManiSkillSim", "ManiSkillTask", "collision_vertices", "occluded_outline", "task_success"]
 
 POSITION_TOLERANCE = 0.01  # m: a move that ends closer than this counts as reached
 ANGLE_TOLERANCE_DEG = 5.0
@@ -81,7 +83,7 @@ def lift_success(env, height: float = 0.10) -> bool:
     return _flag(info, "is_grasped") and z >= height
 
 
-def _ensure_quiet_assets() -> None:
+def ensure_quiet_assets() -> None:
     # Never let ManiSkill ask "download? [y/n]" on stdin (a collector has none; an annotator's would be eaten).
     os.environ.setdefault("MS_SKIP_ASSET_DOWNLOAD_PROMPT", "1")
     # ManiSkill imports mujoco, which fixes its GL backend at import: choose it first, so that a MetaWorld task made
@@ -136,29 +138,6 @@ def collision_vertices(obj) -> np.ndarray:
     return np.concatenate(parts)
 
 
-def occluded_outline(mask: np.ndarray, depth: np.ndarray, seg: np.ndarray, occluder_ids, ring: int = 2) -> float:
-    """Fraction of a part's outline (the ``ring`` pixels around its mask) covered by an occluder *in front of* the
-    part: nearer to the camera than the part's own pixels next to it (an arm behind the part does not count)."""
-    from scipy.ndimage import binary_dilation, grey_dilation
-
-    ys, xs = np.nonzero(mask)
-    if len(ys) == 0:
-        return 0.0
-    # Work on the part's neighbourhood only (a part covers a few hundred of 65k pixels: 50x less morphology); the
-    # margin keeps every outline pixel and its depth window inside the crop.
-    m = 2 * ring + 1
-    y0, y1 = max(0, ys.min() - m), min(mask.shape[0], ys.max() + m + 1)
-    x0, x1 = max(0, xs.min() - m), min(mask.shape[1], xs.max() + m + 1)
-    mask, depth, seg = mask[y0:y1, x0:x1], depth[y0:y1, x0:x1], seg[y0:y1, x0:x1]
-    outline = binary_dilation(mask, iterations=ring) & ~mask
-    n = int(outline.sum())
-    if n == 0:
-        return 0.0
-    beside = grey_dilation(np.where(mask, depth, 0.0), size=2 * ring + 1)  # the part's farthest depth nearby
-    front = outline & np.isin(seg, occluder_ids) & (depth > 0) & (depth < beside)
-    return float(front.sum()) / n
-
-
 class ManiSkillSim:
     """One ManiSkill3 env in this process (CPU simulation allows one env per process)."""
 
@@ -170,7 +149,7 @@ class ManiSkillSim:
         an episode depends on its seed and goals only."""
         if scene_source not in ("points", "mesh"):
             raise ValueError(f"scene_source must be 'points' or 'mesh', not {scene_source!r}")
-        _ensure_quiet_assets()
+        ensure_quiet_assets()
         import gymnasium as gym
         import mani_skill
         import mani_skill.envs  # noqa: F401  (registers the envs)
@@ -207,6 +186,8 @@ class ManiSkillSim:
         self._axes0 = (np.array([0.0, 0.0, -1.0]), np.array([0.0, 1.0, 0.0]))
         self._last_obs: dict | None = None
         self._robot_seg_ids: np.ndarray | None = None
+        self._part_seg_ids: dict[str, int] | None = None
+        self._tracker = PartTracker()
 
     # ------------------------------------------------------------------ frames
     def _tcp(self) -> tuple[np.ndarray, np.ndarray]:
@@ -227,10 +208,11 @@ class ManiSkillSim:
         try:
             obs, _ = self._u.reset(seed=int(seed), options={"reconfigure": True} if self.fresh_physics else None)
             if self.fresh_physics:
-                self._robot_seg_ids = None  # new entities
+                self._robot_seg_ids = self._part_seg_ids = None  # new entities
         except Exception as e:
             raise SimulatorError(f"reset of {self.spec.env_id} failed: {e}") from e
         self._gripper_cmd = 1.0
+        self._tracker.reset()  # a new episode: no part has a last round
         _, self._R0 = self._tcp()
         self._axes0 = axes_from_matrix(self._R0)
         self._last_obs = obs
@@ -273,28 +255,51 @@ class ManiSkillSim:
                                             for l in self._u.agent.robot.links])
         return self._robot_seg_ids
 
+    def _part_ids(self) -> dict[str, int]:
+        if self._part_seg_ids is None:  # fixed until the scene is rebuilt
+            self._part_seg_ids = {name: int(_as_np(self._part_object(attr).per_scene_id).reshape(-1)[0])
+                                  for name, attr in self.spec.parts.items()}
+        return self._part_seg_ids
+
     def scene(self, obs: Observation) -> SceneInfo:
-        parts = []
+        return self._scene(obs, truth=False)[0]
+
+    def scene_with_truth(self, obs: Observation) -> tuple[SceneInfo, SceneInfo]:
+        """The scene table exactly as ``scene`` gives it (the part tracker advances the same way), and the exact
+        boxes of the same moment (what ``scene_source="mesh"`` gives): for measuring the estimates."""
+        est, exact = self._scene(obs, truth=True)
+        return est, SceneInfo(tuple(exact), est.gripper)
+
+    def _scene(self, obs: Observation, truth: bool) -> tuple[SceneInfo, list[Part]]:
+        parts, exact = [], []
         for name, attr in self.spec.parts.items():
             actor = self._part_object(attr)
-            if self.scene_source == "mesh":
-                parts.append(self._mesh_part(name, actor))
-                continue
-            mask = obs.segmentation == int(_as_np(actor.per_scene_id).reshape(-1)[0])
-            pts = deproject(obs.depth, mask, obs.intrinsic, obs.extrinsic)
-            try:
-                if len(pts) < MIN_VISIBLE_POINTS:
-                    raise DegenerateCloudError(f"{len(pts)} visible points")
-                part = part_from_points(name, pts)
-                if occluded_outline(mask, obs.depth, obs.segmentation, self._robot_ids()) > MAX_OCCLUDED_OUTLINE:
-                    exact = self._mesh_part(name, actor)
-                    if np.linalg.norm(part.center[:2] - exact.center[:2]) > MAX_OCCLUDED_DRIFT:
-                        part = exact
-                parts.append(part)
-            except DegenerateCloudError:
-                # Occluded (usually by the gripper holding it): the exact box keeps the table complete.
-                parts.append(self._mesh_part(name, actor))
-        return SceneInfo(tuple(parts), self.gripper_pose())
+            mesh = self._mesh_part(name, actor) if truth or self.scene_source == "mesh" else None
+            exact.append(mesh)
+            parts.append(mesh if self.scene_source == "mesh" else self._seen_part(obs, name, actor, mesh))
+        if self.scene_source != "mesh":
+            self._tracker.remember(parts)
+        return SceneInfo(tuple(parts), self.gripper_pose()), exact
+
+    def _seen_part(self, obs: Observation, name: str, actor, mesh: Part | None) -> Part:
+        ids = self._part_ids()
+        mask = obs.segmentation == ids[name]
+        pts = deproject(obs.depth, mask, obs.intrinsic, obs.extrinsic)
+        if len(pts) < MIN_VISIBLE_POINTS:
+            # Occluded (usually by the gripper holding it): the exact box keeps the table complete.
+            return self._tracker.from_exact(mesh or self._mesh_part(name, actor))
+        others = np.array([i for n, i in ids.items() if n != name], dtype=np.int64)
+        robot = self._robot_ids()
+        occluded = is_occluded(mask, obs.depth, obs.segmentation, np.concatenate([robot, others]))
+        try:
+            part = self._tracker.from_points(name, pts, occluded)
+        except DegenerateCloudError:
+            return self._tracker.from_exact(mesh or self._mesh_part(name, actor))
+        if occluded_outline(mask, obs.depth, obs.segmentation, robot) > MAX_OCCLUDED_OUTLINE:
+            mesh = mesh or self._mesh_part(name, actor)
+            if np.linalg.norm(part.center[:2] - mesh.center[:2]) > MAX_OCCLUDED_DRIFT:
+                return self._tracker.from_exact(mesh)
+        return part
 
     def _part_object(self, attr: str):
         """The env's actor or link for a part: an attribute ("cube")
@@ -383,7 +388,7 @@ class ManiSkillSim:
 
         # Deep copies (of torch tensors too): the env updates some of its tensors in place.
         return {"adapter": "maniskill", "state": copy.deepcopy(self._u.get_state_dict()),
-                "gripper_cmd": self._gripper_cmd,
+                "gripper_cmd": self._gripper_cmd, "tracker": self._tracker.snapshot(),
                 "elapsed_steps": copy.deepcopy(getattr(self._u, "_elapsed_steps", None))}
 
     def restore(self, snapshot: object) -> None:
@@ -399,6 +404,7 @@ class ManiSkillSim:
         except Exception as e:
             raise SimulatorError(f"restoring {self.spec.env_id} failed: {e}") from e
         self._gripper_cmd = snapshot["gripper_cmd"]
+        self._tracker.restore(snapshot["tracker"])  # scene() then reads as it did at the snapshot
         if snapshot["elapsed_steps"] is not None:
             self._u._elapsed_steps = copy.deepcopy(snapshot["elapsed_steps"])
 

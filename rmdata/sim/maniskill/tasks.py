@@ -59,9 +59,13 @@ def _episode_main_part(env) -> str:
 
 def maniskill_task(task: SuiteTask):
     """The adapter's spec of a suite task (imports ManiSkill and registers the scenes)."""
+    from rmdata.sim.maniskill.adapter import ManiSkillTask, ensure_quiet_assets, task_success
+
+    # The scenes import ManiSkill, which imports mujoco: the asset prompt and MuJoCo's GL backend are set first, as
+    # the adapter does, or a MetaWorld task made later in this process finds GLFW and no display.
+    ensure_quiet_assets()
     import rmdata.sim.maniskill.drawer  # noqa: F401  (registers the Rm*Drawer-v1 envs with ManiSkill)
     import rmdata.sim.maniskill.scenes  # noqa: F401  (registers the other Rm*-v1 envs)
-    from rmdata.sim.maniskill.adapter import ManiSkillTask, task_success
 
     return ManiSkillTask(task.name, task.env_id, task.instruction, dict(task.parts), task_success, task.description,
                          instruction_of=_episode_instruction, main_part_of=_episode_main_part)

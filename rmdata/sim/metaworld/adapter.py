@@ -19,10 +19,11 @@ from importlib import metadata
 
 import numpy as np
 
-from rmdata.axes import DegenerateCloudError, angle_between_deg, frame_from_axes, part_from_box, part_from_points
+from rmdata.axes import DegenerateCloudError, angle_between_deg, frame_from_axes, part_from_box
 from rmdata.errors import RendererError, SimulatorError
 from rmdata.records import GoalPose, GripperPose, Outcome, Part, SceneInfo
 from rmdata.sim.metaworld.spec import VIEWS, MetaWorldTask, PartSpec
+from rmdata.sim.parts import PartTracker, is_occluded
 from rmdata.sim.rendering import MUJOCO_GL_HELP, select_gl_backend
 from rmdata.sim.simulator import Observation, TaskInfo, deproject
 
@@ -165,6 +166,12 @@ class MetaWorldSim:
         self._main_collision = {g for g in range(model.ngeom) if model.geom_bodyid[g] == model.body(main.body).id
                                 and (model.geom_contype[g] or model.geom_conaffinity[g])}
         self._pads = (model.geom("leftpad_geom").id, model.geom("rightpad_geom").id)
+        # What can hide a part: the arm (every geom of the body tree the fingers hang from) and the other parts.
+        robot_root = model.body_rootid[model.geom_bodyid[self._pads[0]]]
+        robot = [g for g in range(model.ngeom) if model.body_rootid[model.geom_bodyid[g]] == robot_root]
+        self._occluders = {name: np.array(robot + [g for n, gs in self._part_geoms.items() if n != name for g in gs])
+                           for name in self._part_geoms}
+        self._tracker = PartTracker()
         lo, hi = np.asarray(env.mocap_low, float), np.asarray(env.mocap_high, float)
         self._hand_box = (lo, hi)
         self._grip_cmd = GRIP_OPEN
@@ -239,6 +246,7 @@ class MetaWorldSim:
         except Exception as e:
             raise SimulatorError(f"reset of {self.spec.env_id} failed: {e}") from e
         self._grip_cmd = GRIP_OPEN
+        self._tracker.reset()  # a new episode: no part has a last round
         self._tcp_offset = self._tcp() - self._data.mocap_pos[0]
         self.initial_height = float(self.part_position(self.spec.main_part)[2])
         self.info = self._evaluate()
@@ -280,20 +288,35 @@ class MetaWorldSim:
         return np.isin(obs.segmentation, self._part_geoms[name])
 
     def scene(self, obs: Observation) -> SceneInfo:
-        parts = []
+        return self._scene(obs, truth=False)[0]
+
+    def scene_with_truth(self, obs: Observation) -> tuple[SceneInfo, SceneInfo]:
+        """The scene table exactly as ``scene`` gives it (the part tracker advances the same way), and the exact
+        boxes of the same moment (what ``scene_source="mesh"`` gives): for measuring the estimates."""
+        est, exact = self._scene(obs, truth=True)
+        return est, SceneInfo(tuple(exact), est.gripper)
+
+    def _scene(self, obs: Observation, truth: bool) -> tuple[SceneInfo, list[Part]]:
+        parts, exact = [], []
         for name in self.spec.parts:
-            if self.scene_source == "mesh":
-                parts.append(self.exact_part(name))
-                continue
-            pts = deproject(obs.depth, self.part_mask(obs, name), obs.intrinsic, obs.extrinsic)
-            try:
-                if len(pts) < MIN_VISIBLE_POINTS:
-                    raise DegenerateCloudError(f"{len(pts)} visible points")
-                parts.append(part_from_points(name, pts))
-            except DegenerateCloudError:
-                # Hidden (by the gripper holding it, or the arm): the exact box keeps the table complete.
-                parts.append(self.exact_part(name))
-        return SceneInfo(tuple(parts), self.gripper_pose())
+            box = self.exact_part(name) if truth or self.scene_source == "mesh" else None
+            exact.append(box)
+            parts.append(box if self.scene_source == "mesh" else self._seen_part(obs, name, box))
+        if self.scene_source != "mesh":
+            self._tracker.remember(parts)
+        return SceneInfo(tuple(parts), self.gripper_pose()), exact
+
+    def _seen_part(self, obs: Observation, name: str, box: Part | None) -> Part:
+        mask = self.part_mask(obs, name)
+        pts = deproject(obs.depth, mask, obs.intrinsic, obs.extrinsic)
+        try:
+            if len(pts) < MIN_VISIBLE_POINTS:
+                raise DegenerateCloudError(f"{len(pts)} visible points")
+            occluded = is_occluded(mask, obs.depth, obs.segmentation, self._occluders[name])
+            return self._tracker.from_points(name, pts, occluded)
+        except DegenerateCloudError:
+            # Hidden (by the gripper holding it, or the arm): the exact box keeps the table complete.
+            return self._tracker.from_exact(box or self.exact_part(name))
 
     def _step(self, target: np.ndarray) -> None:
         a = np.clip(GAIN * (target - self._tcp()), -1.0, 1.0)
@@ -403,14 +426,16 @@ class MetaWorldSim:
 
     def snapshot(self) -> object:
         """MuJoCo's whole integration state (qpos, qvel, act, warm start, ctrl, applied forces, mocap pose, time)
-        plus what the adapter and MetaWorld keep beside it: the gripper command, the TCP offset, the last info and
-        MetaWorld's frame-stacked previous observation (every ``_get_obs`` shifts it, so it is part of the state)."""
+        plus what the adapter and MetaWorld keep beside it: the gripper command, the part tracker, the TCP offset, the
+        last info and MetaWorld's frame-stacked previous observation (every ``_get_obs`` shifts it, so it is part of
+        the state)."""
         import mujoco
 
         m, d, env = self._env.model, self._data, self._env
         physics = np.empty(mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_INTEGRATION))
         mujoco.mj_getState(m, d, physics, mujoco.mjtState.mjSTATE_INTEGRATION)
         return {"adapter": "metaworld", "physics": physics, "grip_cmd": self._grip_cmd,
+                "tracker": self._tracker.snapshot(),
                 "tcp_offset": self._tcp_offset.copy(), "info": dict(self.info), "initial_height": self.initial_height,
                 "prev_obs": np.copy(env._prev_obs),
                 "last_stable_obs": None if env._last_stable_obs is None else np.copy(env._last_stable_obs)}
@@ -424,6 +449,7 @@ class MetaWorldSim:
         mujoco.mj_setState(m, d, snap["physics"], mujoco.mjtState.mjSTATE_INTEGRATION)
         mujoco.mj_forward(m, d)  # positions of bodies, sites and contacts follow from qpos only after this
         self._grip_cmd, self._tcp_offset = snap["grip_cmd"], snap["tcp_offset"].copy()
+        self._tracker.restore(snap["tracker"])  # scene() then reads as it did at the snapshot
         self.info, self.initial_height = dict(snap["info"]), snap["initial_height"]
         env._prev_obs = np.copy(snap["prev_obs"])
         env._last_stable_obs = None if snap["last_stable_obs"] is None else np.copy(snap["last_stable_obs"])
