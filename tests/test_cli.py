@@ -13,6 +13,7 @@ import pytest
 
 import rmdata
 from rmdata.format import store
+from rmdata.reasoning import GENERIC_KINDS, hint_kind
 from rmdata.testing.episodes import make_test_episode
 
 RMDATA = [sys.executable, "-m", "rmdata"]
@@ -92,7 +93,7 @@ def test_collect_in_the_real_simulator_then_validate_and_info(tmp_path: Path):
     assert 2 <= len(eps) <= 3 and all(ep.meta.success for ep in eps)
     # with a noisy teacher the annotator hints, and the kept dialogues carry the hints as self-talk
     hints = [r.hint for ep in eps for r in ep.rounds if r.hint]
-    assert hints
+    assert any(hint_kind(h) not in GENERIC_KINDS for h in hints), hints  # a hint that names a problem, not praise
     assistant = [m.text for ep in eps for m in ep.folded if m.role == "assistant"]
     assert all(t.startswith("<think>\n") for t in assistant)  # the base prompt's format survives the fold
     opened = [t for t in assistant if t.split("\n")[1] in hints]  # a hint is the first line of the reasoning
@@ -134,8 +135,9 @@ def test_a_kill_during_collection_loses_nothing_and_a_rerun_resumes(tmp_path: Pa
     seeds_before = {ep.meta.seed for ep in rmdata.iter_episodes(ds)}
     p = run("collect", "--episodes", "1", "--out", str(ds), "--no-progress")
     assert p.returncode == 0, p.stderr
+    assert "of 1 episodes" in p.stdout and "resumed: seeds" in p.stdout, p.stdout  # one new seed attempted
     after = list(rmdata.iter_episodes(ds))
-    assert len(after) in (len(finished), len(finished) + 1)
+    assert len(after) == len(finished) + (1 if "kept 1 of 1" in p.stdout else 0)
     new = [ep for ep in after if ep.meta.seed not in seeds_before]
     assert len(new) <= 1 and all(int(ep.meta.episode_id.split("_")[1]) > len(finished) for ep in new)
     for f in finished:

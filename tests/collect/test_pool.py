@@ -147,7 +147,8 @@ def test_workers_overlap_a_slow_teacher(tmp_path, oracle_stub):
     s = run_parallel(cfg)
     assert (s.attempted, s.kept) == (4, 4) and not s.errors
     serial_floor = s.rounds * 1.0
-    assert s.collect_seconds < 0.6 * serial_floor, (s.collect_seconds, serial_floor)
+    # A sanity bound, not a benchmark (bench_concurrency.py measures): four workers at least 2.2x the serial floor.
+    assert s.collect_seconds < 0.45 * serial_floor, (s.collect_seconds, serial_floor)
     assert all(ep.meta.teacher.get("model") == "stub-model" for ep in by_seed(cfg.out).values())
 
 
