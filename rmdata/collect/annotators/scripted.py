@@ -2,7 +2,8 @@
 (as a person does: "you read the cube's y as 0.010, the table says -0.025"), watches the outcome (it may use
 simulator state, as a person watching the scene would) and writes short hints like the paper's ("Move over the
 cube first", "The cube was knocked over because the gripper is too low"), naming the actual problem with its
-numbers. Praise ("We are doing good, continue") only follows a move with nothing to correct, and not every one.
+numbers. Praise ("That fixed it. We are doing good, continue.") only answers a correction: the move after a hint
+that named a problem did what was asked.
 
 Every hint is of one of ``rmdata.reasoning.HINT_KINDS``, so that the oracle and the audit read it as meant.
 """
@@ -23,7 +24,6 @@ _NUM = r"[-+]?\d*\.?\d+"
 _VEC = rf"\[\s*({_NUM}),\s*({_NUM}),\s*({_NUM})\s*\]"
 _STATED_PART = re.compile(rf"^The (.+?) is centred at {_VEC} with size \(l, w, h\) {_VEC}; its longitudinal axis is "
                           rf"{_VEC}", re.M)
-_STATED_GRIPPER = re.compile(rf"^The gripper is at {_VEC}", re.M)
 
 
 def _tilt_deg(q_wxyz) -> float:
@@ -39,18 +39,32 @@ class ScriptedAnnotator:
 
     name = "scripted"
 
-    def __init__(self, seed: int = 0, encourage: float = 0.08):
+    def __init__(self, seed: int = 0, encourage: float = 0.5):
         self.seed = seed
         self._rng = random.Random(seed)
-        self.encourage = encourage
+        self.encourage = encourage  # probability of praise when a named problem was fixed
+        self._problem_named = False
 
     def begin_episode(self, episode_seed: int) -> None:
         self._rng = random.Random(f"annotator-{self.seed}-{episode_seed}")
+        self._problem_named = False
 
     def identity(self) -> dict:
         return {"name": "scripted", "encourage": self.encourage}
 
     def hint(self, ctx: RoundContext) -> str | None:
+        h = self._hint(ctx)
+        # Praise says something only as the answer to a correction: the move after a hint that named a problem
+        # did what was asked. Praise for its own sake, round after round, would teach nothing.
+        if h is None and self._problem_named and ctx.outcome is not None and ctx.outcome.status == "reached":
+            self._problem_named = False
+            if self._rng.random() < self.encourage:
+                return "That fixed it. We are doing good, continue."
+        elif h is not None:
+            self._problem_named = True
+        return h
+
+    def _hint(self, ctx: RoundContext) -> str | None:
         if ctx.parse_error or ctx.action is None or ctx.outcome is None or ctx.outcome.success:
             return None  # parse failures get automatic feedback; a finished task needs no hint
         misread = self._reading_hint(ctx)
@@ -67,8 +81,6 @@ class ScriptedAnnotator:
             return h
         if ctx.outcome.status == "unreachable":
             return "The gripper could not reach that pose. Choose a pose it can reach."
-        if ctx.outcome.status == "reached" and self._rng.random() < self.encourage:
-            return "We are doing good, continue."
         return None
 
     @staticmethod
@@ -99,15 +111,17 @@ class ScriptedAnnotator:
                 return (f"Turn the fingers: the {name}'s longitudinal axis is "
                         f"[{', '.join(f'{x:.3f}' for x in part.longitudinal)}], not the one you used; the gripper's "
                         "lateral axis must be perpendicular to it.")
-        g = _STATED_GRIPPER.search(text)
         a = ctx.action
-        if g and a is not None and a.gripper == 1 and not ctx.scene.gripper.closed:
-            stated_z = float(g.group(3))
-            true_z = float(ctx.scene.gripper.position[2])
-            if abs(stated_z - true_z) > MISREAD:
-                what = f"the {main}" if main else "the part"
-                return (f"You closed the gripper too early: it is at z = {true_z:.3f}, not {stated_z:.3f}. Close the "
-                        f"gripper only when the fingers are around {what}.")
+        part = table.get(main) if main else None
+        if a is not None and part is not None and a.gripper == 1 and not ctx.scene.gripper.closed:
+            # Closing with the fingertips above the part's top grasps air: any teacher, whatever it wrote.
+            top = float(part.center[2] + 0.5 * float(np.abs(np.array([part.longitudinal[2], part.binormal[2],
+                                                                          part.normal[2]])) @ part.size))
+            z = float(ctx.scene.gripper.position[2])
+            if z > top + MISREAD:
+                return (f"You closed the gripper too early: the fingertips are at z = {z:.3f}, "
+                        f"{(z - top) * 100:.1f} cm above the {main}'s top. Close the gripper only when the fingers "
+                        f"are around the {main}.")
         return None
 
     @staticmethod

@@ -5,7 +5,8 @@ outputs, and a reader (the annotator, a person) can find the mistake by comparin
 - ``off_y``: it misreads the manipulated part's centre y by 3.5 cm;
 - ``too_low``: it misreads the part's centre 3 cm lower than the table says (its grasp and clearances come out low);
 - ``wrong_axis``: it takes the part's binormal for its longitudinal axis (the fingers then close along the part);
-- ``early_close``: it misreads the gripper's height as the grasp height, and closes while still above the part.
+- ``early_close``: it misjudges the gripper, right above the part, to be at the grasp height already, and closes
+  it where it is (a standalone step, as the base prompt asks), still above the part.
 
 A kind that would change nothing in a given round (a wrong axis on a cube, an early close with nothing below)
 is not offered there; ``ScriptedTeacher`` also checks that the misread answer differs from the true one.
@@ -18,7 +19,14 @@ from dataclasses import replace
 
 import numpy as np
 
-from rmdata.collect.teachers.geometry import ALIGN_XY, GRASP_PARTS, find_part, grasp_height
+from rmdata.collect.teachers.geometry import (
+    ALIGN_XY,
+    GRASP_PARTS,
+    binormal_fit,
+    find_part,
+    grasp_binormal,
+    grasp_height,
+)
 from rmdata.instruction import Plan
 from rmdata.records import Part, SceneInfo
 
@@ -38,7 +46,8 @@ def applicable(kind: str, scene: SceneInfo, part: Part) -> bool:
     if kind == "early_close":
         grasp_z, _ = grasp_height(part)
         over = float(np.linalg.norm(g.position[:2] - part.center[:2])) <= ALIGN_XY
-        return not g.closed and over and g.position[2] > grasp_z + 0.03
+        turned = binormal_fit(part, g.binormal, grasp_binormal(part, g.binormal)[0])[0]  # else it would turn first
+        return not g.closed and over and turned and g.position[2] > grasp_z + 0.03
     return True
 
 
@@ -60,15 +69,11 @@ def choose(rng: random.Random, plan: Plan, scene: SceneInfo, made: frozenset[str
 
 
 def misread(kind: str, plan: Plan, scene: SceneInfo, rng: random.Random) -> SceneInfo:
-    """The scene as the oracle misreads it when it makes mistake ``kind``."""
+    """The scene as the oracle misreads it when it makes mistake ``kind`` (``early_close`` misreads no number: it is a
+    misjudgement of the solver, ``_Solver(misjudge_height=True)``)."""
     part = manipulated_part(plan, scene)
-    if part is None:
+    if part is None or kind == "early_close":
         return scene
-    if kind == "early_close":
-        grasp_z, _ = grasp_height(part)
-        pos = scene.gripper.position.copy()
-        pos[2] = grasp_z
-        return replace(scene, gripper=replace(scene.gripper, position=pos))
     if kind == "off_y":
         c = part.center.copy()
         c[1] += MISREAD_Y * rng.choice((-1.0, 1.0))

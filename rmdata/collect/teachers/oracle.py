@@ -103,7 +103,8 @@ class ScriptedTeacher:
         if self.noise and not turn.hint and not self._erred_last and self._rng.random() < self.noise:
             kind = noise.choose(self._rng, plan, scene, frozenset(self._made))
             if kind is not None:
-                wrong = _Solver(plan, instruction, noise.misread(kind, plan, scene, self._rng), turn).answer()
+                wrong = _Solver(plan, instruction, noise.misread(kind, plan, scene, self._rng), turn,
+                                misjudge_height=kind == "early_close").answer()
                 if _action_of(wrong) != _action_of(answer):  # a misreading that changes nothing is no mistake
                     answer, mistake = wrong, kind
                     self._made.add(kind)
@@ -169,8 +170,9 @@ PLAN_TEXT = {
 class _Solver:
     """One round's reasoning. Keeps the text in the order the paper's examples use."""
 
-    def __init__(self, plan: Plan, instruction: str, scene: SceneInfo, turn: Turn):
+    def __init__(self, plan: Plan, instruction: str, scene: SceneInfo, turn: Turn, misjudge_height: bool = False):
         self.plan, self.instruction, self.scene, self.turn = plan, instruction, scene, turn
+        self.misjudge_height = misjudge_height  # the early_close mistake: above the part counts as at grasp height
         self.lines: list[str] = []
 
     def say(self, s: str) -> None:
@@ -323,7 +325,7 @@ class _Solver:
             # whose gripper orientation is fixed). Asking again would never end; grasp with the orientation it has.
             kept, kept_why = True, (f"the last move asked for the binormal {vec_text(last.binormal)} and the gripper "
                                     f"kept {vec_text(g.binormal)}, so its orientation is fixed here; I grasp with it")
-        if dxy <= ALIGN_XY and abs(gp[2] - grasp_z) < 0.012:
+        if dxy <= ALIGN_XY and (abs(gp[2] - grasp_z) < 0.012 or (self.misjudge_height and kept)):
             if not kept:  # turning while closing would be two steps in one: turn first, in place
                 self.say(f"Current step 3: the gripper is around the {src.name} at grasp height, but its binormal "
                          f"{vec_text(g.binormal)} is {angle:.0f} degrees off the grasp axis {vec_text(b)}. Before "

@@ -154,3 +154,15 @@ def test_the_oracle_answers_the_hint_it_was_given(hint, words):
     think = text.split("</think>")[0]
     assert made is None  # no mistake right after a hint
     assert f'The hint says: "{hint}"' in think and words in think
+
+
+def test_praise_only_answers_a_fixed_problem():
+    ann = ScriptedAnnotator(encourage=1.0)
+    ann.begin_episode(0)
+    sc = scene(CARROT_PARTS)
+    honest, _ = one_turn(CARROT, sc)
+    assert ann.hint(_ctx(sc, honest, "carrot")) is None  # a good move with nothing before it: no praise
+    wrong, made = one_turn(CARROT, sc, "off_y")
+    assert hint_kind(ann.hint(_ctx(sc, wrong, "carrot"))) == "off_xy"
+    assert hint_kind(ann.hint(_ctx(sc, honest, "carrot"))) == "praise"  # the correction worked
+    assert ann.hint(_ctx(sc, honest, "carrot")) is None  # and once only
