@@ -8,8 +8,9 @@ outputs, and a reader (the annotator, a person) can find the mistake by comparin
 - ``early_close``: it misjudges the gripper, right above the part, to be at the grasp height already, and closes
   it where it is (a standalone step, as the base prompt asks), still above the part.
 
-A kind that would change nothing in a given round (a wrong axis on a cube, an early close with nothing below)
-is not offered there; ``ScriptedTeacher`` also checks that the misread answer differs from the true one.
+Mistakes are made while the gripper is open (approaching), where a corrected one teaches something; a kind that
+would change nothing in a given round (a wrong axis on a cube, an early close with nothing below) is not offered;
+``ScriptedTeacher`` also checks that the misread answer differs from the true one.
 """
 
 from __future__ import annotations
@@ -41,13 +42,17 @@ def _elongated(p: Part) -> bool:
 
 def applicable(kind: str, scene: SceneInfo, part: Part) -> bool:
     g = scene.gripper
+    if g.closed:
+        # Mistakes while carrying (a part released too low, beside its target) can leave a scene no hint can mend
+        # within the round budget; the approach is where a corrected mistake teaches something.
+        return False
     if kind == "wrong_axis":
-        return _elongated(part) and not g.closed
+        return _elongated(part)
     if kind == "early_close":
         grasp_z, _ = grasp_height(part)
         over = float(np.linalg.norm(g.position[:2] - part.center[:2])) <= ALIGN_XY
         turned = binormal_fit(part, g.binormal, grasp_binormal(part, g.binormal)[0])[0]  # else it would turn first
-        return not g.closed and over and turned and g.position[2] > grasp_z + 0.03
+        return over and turned and g.position[2] > grasp_z + 0.03
     return True
 
 
