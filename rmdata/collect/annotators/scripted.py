@@ -39,7 +39,7 @@ class ScriptedAnnotator:
 
     name = "scripted"
 
-    def __init__(self, seed: int = 0, encourage: float = 0.5):
+    def __init__(self, seed: int = 0, encourage: float = 0.35):
         self.seed = seed
         self._rng = random.Random(seed)
         self.encourage = encourage  # probability of praise when a named problem was fixed
