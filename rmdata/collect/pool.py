@@ -159,6 +159,7 @@ class _Worker:
     open: bool = True  # its pipe still delivers (EOF seen: only its exit is left to wait for)
     stopping: bool = False  # it was told to stop
     held: Any = None  # its shared "holds a CPU slot" byte (None: no slots in this run)
+    reaped: bool = False  # its exit was collected (reap)
 
 
 class _Pool:
@@ -188,7 +189,10 @@ class _Pool:
         return w
 
     def alive(self) -> list[_Worker]:
-        return [w for w in self.workers.values() if w.proc.exitcode is None or w.open]
+        # Every worker not reaped yet, not "running or still open": a killed worker's pipe can report EOF a moment
+        # before waitpid reports its exit, and it would then drop out without ever being reaped (its seed never
+        # reported lost, its CPU slot never given back).
+        return [w for w in self.workers.values() if not w.reaped]
 
     def messages(self, w: _Worker) -> list[tuple]:
         out = []
@@ -202,6 +206,7 @@ class _Pool:
     def reap(self, w: _Worker) -> str | None:
         """Collect a worker that exited; a description of its death when it was unexpected."""
         w.proc.join()
+        w.reaped = True
         w.open = False
         w.conn.close()
         if w.held is not None:

@@ -196,7 +196,7 @@ def test_more_workers_than_cores_share_cpu_slots_and_a_killed_holder_gives_its_b
     # Seed 2 kills its worker inside the episode, holding the only slot. A leaked slot would make every later
     # acquire wait SLOT_WAIT_S (10 s) before going on without one.
     s = run_parallel(config(out, episodes=6, workers=2), wrap_sim=Faults(kill_on=(2,), slow_on=(3, 4)))
-    assert s.cpu_slots == 1 and s.lost_seeds == [2] and s.attempted == s.kept == 5
+    assert s.cpu_slots == 1 and s.lost_seeds == [2] and s.attempted == s.kept == 5, s.errors
     waits = [rd.timings["cpu_wait"] for ep in by_seed(out).values() for rd in ep.rounds]
     assert waits and max(waits) < 5.0, waits
     assert validate_path(out).valid == 5
