@@ -420,3 +420,20 @@ def matrix_to_euler_xyz(R: np.ndarray) -> np.ndarray:
 def angle_between_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
     c = (np.trace(np.asarray(Ra).T @ np.asarray(Rb)) - 1.0) / 2.0
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def direction_angle_deg(a: np.ndarray, b: np.ndarray, *, signed: bool = True) -> float:
+    """Angle between two directions in degrees; ``signed=False`` when a direction and its opposite are the same
+    (a gripper's two fingers are alike, a part's axis has no sign of its own): then at most 90. A zero vector is as
+    far as can be (180, or 90 sign-free).
+
+    >>> direction_angle_deg([1, 0, 0], [-1, 0, 0]), direction_angle_deg([1, 0, 0], [-1, 0, 0], signed=False)
+    (180.0, 0.0)
+    """
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    na, nb = float(np.linalg.norm(a)), float(np.linalg.norm(b))
+    if na < 1e-9 or nb < 1e-9:
+        return 180.0 if signed else 90.0
+    c = float(a @ b) / (na * nb)
+    return float(np.degrees(np.arccos(np.clip(c if signed else abs(c), -1.0, 1.0))))
+

@@ -52,6 +52,7 @@ from typing import Any
 
 import numpy as np
 
+from rmdata.axes import direction_angle_deg
 from rmdata.errors import ConfigError, EpisodeFormatError
 from rmdata.reasoning import GENERIC_KINDS, MISTAKE_HINT, hint_kind, stated_target
 from rmdata.records import Episode, GoalPose, Part, Round
@@ -253,14 +254,6 @@ def _format_violations(ep: Episode) -> Iterator[tuple[int, int | None, str]]:
 
 
 # ------------------------------------------------------------------------------------------------ geometry
-def _angle_deg(a: np.ndarray, b: np.ndarray, *, signed: bool = True) -> float:
-    na, nb = float(np.linalg.norm(a)), float(np.linalg.norm(b))
-    if na < 1e-9 or nb < 1e-9:
-        return 180.0 if signed else 90.0
-    c = float(np.dot(a, b)) / (na * nb)
-    return float(np.degrees(np.arccos(np.clip(c if signed else abs(c), -1.0, 1.0))))
-
-
 def _nearest_part(parts: tuple[Part, ...], xy: np.ndarray, radius: float) -> Part | None:
     d, k = min(((float(np.linalg.norm(p.center[:2] - xy[:2])), k) for k, p in enumerate(parts)),
                default=(np.inf, -1))
@@ -330,7 +323,7 @@ class _Tally:
             if dp > cfg.target_position_tol_m + ROUNDING_M:
                 why.append(f"position {dp * 1000:.1f} mm off")
             for axis in ("longitudinal", "binormal"):
-                deg = _angle_deg(getattr(st, axis), getattr(a, axis))
+                deg = direction_angle_deg(getattr(st, axis), getattr(a, axis))
                 if deg > cfg.target_axis_tol_deg:
                     why.append(f"{axis} {deg:.1f}° off")
             if st.gripper != int(a.gripper):
@@ -360,7 +353,7 @@ class _Tally:
         if part.size.max() < cfg.elongated_ratio * part.size.min():
             return  # a cube-like part may be taken from any side
         self.n["grasps_checked"] += 1
-        deg = _angle_deg(a.binormal, part.longitudinal, signed=False)
+        deg = direction_angle_deg(a.binormal, part.longitudinal, signed=False)
         if self.worst_grasp_deg is None or deg < self.worst_grasp_deg:
             self.worst_grasp_deg = deg
         if deg < 90.0 - cfg.grasp_angle_tol_deg:
@@ -376,7 +369,7 @@ class _Tally:
             self.n["still_pairs"] += 1
             elongated = bool(p.size.max() >= cfg.elongated_ratio * p.size.min())
             self.n["still_pairs_elongated"] += elongated
-            deg = _angle_deg(p.longitudinal, q.longitudinal, signed=False)
+            deg = direction_angle_deg(p.longitudinal, q.longitudinal, signed=False)
             if deg > cfg.axis_jump_deg:
                 self.n["axis_jump_elongated"] += elongated
                 self.flag("axis_jump", f"{where}: {name} turned {deg:.0f}°")

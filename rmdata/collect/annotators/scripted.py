@@ -15,6 +15,7 @@ import re
 
 import numpy as np
 
+from rmdata.axes import direction_angle_deg
 from rmdata.collect.annotators.base import RoundContext
 from rmdata.instruction import plan_from_instruction
 
@@ -106,8 +107,7 @@ class ScriptedAnnotator:
             if off[2] < -MISREAD:
                 return (f"That is too low: you read the {name}'s centre at z = {stated[2]:.3f}, the table gives "
                         f"z = {part.center[2]:.3f}, {abs(off[2]) * 100:.1f} cm higher.")
-            cos = abs(float(axis @ part.longitudinal)) / max(1e-9, float(np.linalg.norm(axis)))
-            if np.degrees(np.arccos(np.clip(cos, 0.0, 1.0))) > MISREAD_AXIS_DEG:
+            if direction_angle_deg(axis, part.longitudinal, signed=False) > MISREAD_AXIS_DEG:
                 return (f"Turn the fingers: the {name}'s longitudinal axis is "
                         f"[{', '.join(f'{x:.3f}' for x in part.longitudinal)}], not the one you used; the gripper's "
                         "lateral axis must be perpendicular to it.")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from rmdata.axes import direction_angle_deg
 from rmdata.reasoning import vec_text
 from rmdata.records import Part, SceneInfo
 
@@ -130,14 +131,6 @@ GRASP_PARTS = ("handle", "body", "")
 TARGET_PARTS = ("", "body", "top")
 
 
-def _sign_free_deg(a: np.ndarray, b: np.ndarray) -> float:
-    """Angle between two directions whose sign does not matter (the two fingers are alike)."""
-    na, nb = np.linalg.norm(a), np.linalg.norm(b)
-    if na < 1e-9 or nb < 1e-9:
-        return 90.0
-    return float(np.degrees(np.arccos(np.clip(abs(float(a @ b)) / (na * nb), 0.0, 1.0))))
-
-
 def binormal_fit(p: Part, current: np.ndarray, derived: np.ndarray) -> tuple[bool, float, str]:
     """Does the gripper's current binormal still grasp ``p`` as the base prompt asks (within
     GRASP_TOLERANCE_DEG of ``derived``, or of an axis equivalent to it), and why, in words for the reasoning."""
@@ -147,12 +140,12 @@ def binormal_fit(p: Part, current: np.ndarray, derived: np.ndarray) -> tuple[boo
                                  f"current one, {vec_text(current)}, is horizontal")
     if float(p.size.max()) < 1.3 * float(p.size.min()):
         turned = np.array([-derived[1], derived[0], 0.0])
-        angle = min(_sign_free_deg(current, derived), _sign_free_deg(current, turned))
+        angle = min(direction_angle_deg(current, axis, signed=False) for axis in (derived, turned))
         return angle <= GRASP_TOLERANCE_DEG, angle, (
             f"the {p.name} is nearly cubic, so its horizontal face axes are equivalent; the current binormal "
             f"{vec_text(current)} is {angle:.0f} degrees from the nearest of them, so the fingers still close across "
             "two opposite faces")
-    angle = _sign_free_deg(current, derived)
+    angle = direction_angle_deg(current, derived, signed=False)
     return angle <= GRASP_TOLERANCE_DEG, angle, (
         f"the current binormal {vec_text(current)} is {angle:.0f} degrees from {vec_text(derived)}, so it is still "
         f"perpendicular to the {p.name}'s longitudinal axis within {GRASP_TOLERANCE_DEG:.0f} degrees")
