@@ -103,13 +103,21 @@ def _validate(args: argparse.Namespace) -> int:
     return EXIT_FAIL
 
 
+def _dataset_dir(cmd: str, arg: str) -> Path | None:
+    """The dataset folder a command was given, or None after saying on stderr why it is not one."""
+    path = Path(arg)
+    if path.is_dir():
+        return path
+    what = "does not exist" if not path.exists() else "is a file, not a dataset folder (try `rmdata validate`)"
+    print(f"rmdata {cmd}: {path} {what}", file=sys.stderr)
+    return None
+
+
 def _info(args: argparse.Namespace) -> int:
     from rmdata.format.store import summarize
 
-    path = Path(args.path)
-    if not path.is_dir():
-        what = "does not exist" if not path.exists() else "is a file, not a dataset folder (try `rmdata validate`)"
-        print(f"rmdata info: {path} {what}", file=sys.stderr)
+    path = _dataset_dir("info", args.path)
+    if path is None:
         return EXIT_USAGE
     s = summarize(path)
     print(f"dataset    {s['directory']}")
@@ -128,10 +136,8 @@ def _info(args: argparse.Namespace) -> int:
 def _audit(args: argparse.Namespace) -> int:
     from rmdata.format.audit import AuditConfig, run_audit
 
-    path = Path(args.path)
-    if not path.is_dir():
-        what = "does not exist" if not path.exists() else "is a file, not a dataset folder (try `rmdata validate`)"
-        print(f"rmdata audit: {path} {what}", file=sys.stderr)
+    path = _dataset_dir("audit", args.path)
+    if path is None:
         return EXIT_USAGE
     cfg = AuditConfig(path=path, include_failed=args.include_failed, json=args.json, progress=not args.no_progress)
     report = run_audit(cfg)

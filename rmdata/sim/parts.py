@@ -1,5 +1,6 @@
 """What both adapters do the same way with a part's segmented pixels: tell whether something in front of it hides some
-of it (``occluded_outline``, ``touches_border``), and keep its axes from flipping between rounds (``PartTracker``).
+of it (``occluded_outline``, ``touches_border``), keep its axes from flipping between rounds (``PartTracker``), and
+give the scene table with or without the exact boxes beside it (``ExactBoxes``).
 
 Pure numpy/scipy on pixels and Parts: no simulator is imported here.
 """
@@ -11,7 +12,7 @@ from dataclasses import replace
 import numpy as np
 
 from rmdata.axes import follow_prior, part_from_points, share_inside
-from rmdata.records import Part
+from rmdata.records import Part, SceneInfo
 
 # A part whose outline is covered, for more than this share, by something nearer to the camera (the robot, another
 # part), or that the image's border cuts, counts as partly occluded: its box then comes from what stays visible.
@@ -103,3 +104,21 @@ class PartTracker:
 
 __all__ = ["OCCLUDED_OUTLINE", "POINTS", "POINTS_OCCLUDED", "PartTracker", "is_occluded", "occluded_outline",
            "touches_border"]
+
+
+class ExactBoxes:
+    """``scene`` and ``scene_with_truth`` for an adapter whose ``_scene(obs, truth)`` returns the scene table and, when
+    ``truth``, the exact boxes of the same frame."""
+
+    def _scene(self, obs, truth: bool) -> tuple[SceneInfo, list[Part]]:
+        raise NotImplementedError
+
+    def scene(self, obs) -> SceneInfo:
+        return self._scene(obs, truth=False)[0]
+
+    def scene_with_truth(self, obs) -> tuple[SceneInfo, SceneInfo]:
+        """The scene table exactly as ``scene`` gives it (the part tracker advances the same way), and the exact
+        boxes of the same moment (what ``scene_source="mesh"`` gives): for measuring the estimates."""
+        est, exact = self._scene(obs, truth=True)
+        return est, SceneInfo(tuple(exact), est.gripper)
+

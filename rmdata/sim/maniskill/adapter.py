@@ -29,7 +29,7 @@ from rmdata.axes import (
 )
 from rmdata.errors import RendererError, SimulatorError
 from rmdata.records import GoalPose, GripperPose, Outcome, Part, SceneInfo
-from rmdata.sim.parts import PartTracker, is_occluded, occluded_outline
+from rmdata.sim.parts import ExactBoxes, PartTracker, is_occluded, occluded_outline
 from rmdata.sim.rendering import VULKAN_HELP
 from rmdata.sim.simulator import Observation, TaskInfo, deproject
 
@@ -138,7 +138,7 @@ def collision_vertices(obj) -> np.ndarray:
     return np.concatenate(parts)
 
 
-class ManiSkillSim:
+class ManiSkillSim(ExactBoxes):
     """One ManiSkill3 env in this process (CPU simulation allows one env per process)."""
 
     def __init__(self, task: ManiSkillTask, *, image_size: int = 256, scene_source: str = "points",
@@ -260,15 +260,6 @@ class ManiSkillSim:
             self._part_seg_ids = {name: int(_as_np(self._part_object(attr).per_scene_id).reshape(-1)[0])
                                   for name, attr in self.spec.parts.items()}
         return self._part_seg_ids
-
-    def scene(self, obs: Observation) -> SceneInfo:
-        return self._scene(obs, truth=False)[0]
-
-    def scene_with_truth(self, obs: Observation) -> tuple[SceneInfo, SceneInfo]:
-        """The scene table exactly as ``scene`` gives it (the part tracker advances the same way), and the exact
-        boxes of the same moment (what ``scene_source="mesh"`` gives): for measuring the estimates."""
-        est, exact = self._scene(obs, truth=True)
-        return est, SceneInfo(tuple(exact), est.gripper)
 
     def _scene(self, obs: Observation, truth: bool) -> tuple[SceneInfo, list[Part]]:
         parts, exact = [], []

@@ -23,7 +23,7 @@ from rmdata.axes import DegenerateCloudError, angle_between_deg, frame_from_axes
 from rmdata.errors import RendererError, SimulatorError
 from rmdata.records import GoalPose, GripperPose, Outcome, Part, SceneInfo
 from rmdata.sim.metaworld.spec import VIEWS, MetaWorldTask, PartSpec
-from rmdata.sim.parts import PartTracker, is_occluded
+from rmdata.sim.parts import ExactBoxes, PartTracker, is_occluded
 from rmdata.sim.rendering import MUJOCO_GL_HELP, select_gl_backend
 from rmdata.sim.simulator import Observation, TaskInfo, deproject
 
@@ -115,7 +115,7 @@ def _depth_and_geom_ids(r) -> tuple[np.ndarray, np.ndarray]:
 
 
 # ---------------------------------------------------------------------------------------------------- the adapter
-class MetaWorldSim:
+class MetaWorldSim(ExactBoxes):
     """One MetaWorld env and its renderer in this process."""
 
     def __init__(self, task: MetaWorldTask, *, image_size: int = 256, scene_source: str = "points",
@@ -286,15 +286,6 @@ class MetaWorldSim:
     def part_mask(self, obs: Observation, name: str) -> np.ndarray:
         """Pixels of a part in an observation (its segmentation holds MuJoCo geom ids, -1 for the background)."""
         return np.isin(obs.segmentation, self._part_geoms[name])
-
-    def scene(self, obs: Observation) -> SceneInfo:
-        return self._scene(obs, truth=False)[0]
-
-    def scene_with_truth(self, obs: Observation) -> tuple[SceneInfo, SceneInfo]:
-        """The scene table exactly as ``scene`` gives it (the part tracker advances the same way), and the exact
-        boxes of the same moment (what ``scene_source="mesh"`` gives): for measuring the estimates."""
-        est, exact = self._scene(obs, truth=True)
-        return est, SceneInfo(tuple(exact), est.gripper)
 
     def _scene(self, obs: Observation, truth: bool) -> tuple[SceneInfo, list[Part]]:
         parts, exact = [], []
