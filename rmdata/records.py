@@ -94,10 +94,13 @@ class GripperPose:
 
 @dataclass(frozen=True)
 class SceneInfo:
-    """The quantitative scene information of one round: the parts and the gripper."""
+    """The quantitative scene information of one round: the parts and the gripper; ``seen``, what the round's image
+    shows beyond the table (clauses such as "the gripper hides part of the carrot", from the simulator's camera;
+    never part of the prompt text)."""
 
     parts: tuple[Part, ...]
     gripper: GripperPose
+    seen: tuple[str, ...] = ()
 
     def part(self, name: str) -> Part:
         for p in self.parts:
@@ -106,11 +109,15 @@ class SceneInfo:
         raise KeyError(name)
 
     def to_dict(self) -> dict:
-        return {"parts": [p.to_dict() for p in self.parts], "gripper": self.gripper.to_dict()}
+        out = {"parts": [p.to_dict() for p in self.parts], "gripper": self.gripper.to_dict()}
+        if self.seen:
+            out["seen"] = list(self.seen)
+        return out
 
     @classmethod
     def from_dict(cls, d: dict) -> SceneInfo:
-        return cls(tuple(Part.from_dict(p) for p in d["parts"]), GripperPose.from_dict(d["gripper"]))
+        return cls(tuple(Part.from_dict(p) for p in d["parts"]), GripperPose.from_dict(d["gripper"]),
+                   tuple(str(s) for s in d.get("seen", ())))
 
 
 @dataclass(frozen=True)
@@ -240,10 +247,14 @@ class Message:
 
 @dataclass(frozen=True)
 class Conversation:
-    """What a teacher sees: the messages so far (ending with a user turn) and the images of their markers, in order."""
+    """What a teacher sees: the messages so far (ending with a user turn) and the images of their markers, in order.
+
+    ``seen`` (one entry per image, when the loop has them) says what each image shows beyond the table, for a
+    teacher that reads no pixels (the scripted oracle); a VLM reads the image itself."""
 
     messages: tuple[Message, ...]
     images: tuple[Image, ...] = ()
+    seen: tuple[tuple[str, ...], ...] = ()
 
 
 @dataclass(frozen=True)

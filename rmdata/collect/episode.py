@@ -62,6 +62,7 @@ def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed:
     rewind = interactive and can_rewind(sim)
     messages: list[Message] = []
     images = []
+    seen: list[tuple[str, ...]] = []  # per image, what it shows beyond the table (for teachers that read no pixels)
     rounds: list[Round] = []
     # Per kept round, what it takes to run it again: (snapshot, observation, state, hint, feedback, len(messages)).
     checkpoints: list[tuple] = []
@@ -88,11 +89,12 @@ def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed:
             text = f"{text}\n\n{hint}"
         messages.append(Message("user", text, hint=hint))
         images.append(image)
+        seen.append(scene.seen)
         tm["prompt"] = time.perf_counter() - t
         t = time.perf_counter()
         try:
             with cpu_slot.released() if cpu_slot else contextlib.nullcontext():
-                answer = teacher.respond(Conversation(tuple(messages), tuple(images)))
+                answer = teacher.respond(Conversation(tuple(messages), tuple(images), tuple(seen)))
                 tm["teacher"] = time.perf_counter() - t
             tm["cpu_wait"] = cpu_slot.last_wait if cpu_slot else 0.0
         except TeacherError as e:
@@ -100,6 +102,7 @@ def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed:
             failure = f"round {r + 1}: {e}"
             messages.pop()
             images.pop()
+            seen.pop()
             break
         except RmdataError:
             raise
@@ -146,7 +149,7 @@ def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed:
                 snap, obs, state, hint, feedback, n_messages = checkpoints[back]
                 sim.restore(snap)
                 undone += r + 1 - back
-                del checkpoints[back:], rounds[back:], images[back:], messages[n_messages:]
+                del checkpoints[back:], rounds[back:], images[back:], seen[back:], messages[n_messages:]
                 r = back
                 continue
             if next_hint.name in ("skip", "quit"):

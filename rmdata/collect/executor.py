@@ -89,7 +89,7 @@ class InProcessExecutor:
 
         self._opened = True
         check_writable(self.out)
-        self.main_part = get_task(self.cfg.task).parts[0]
+        self.main_part = get_task(self.cfg.task).parts_for(self.cfg.variant)[0]
         if self.teacher is None:
             self.teacher = build_teacher(self.cfg)
         if self.annotator is None:

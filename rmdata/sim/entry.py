@@ -4,7 +4,7 @@ for its views and variants. The simulators' task lists build their entries from 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from rmdata.errors import ConfigError
 
@@ -18,6 +18,8 @@ class TaskEntry:
     ``{placeholders}`` that the simulator fills per episode (its ``task.instruction`` after ``reset`` is the
     episode's own). Part names follow one convention the scripted oracle relies on: "<object>" or
     "<object> <part>" ("can body", "spoon handle", "drawer handle"); ``parts[0]`` is the manipulated object's.
+    ``variant_parts`` holds the names of a variant whose scene has other parts (SIMPLER's spoon is one mesh, so it
+    has no handle of its own); ``parts_for(variant)`` is what a simulator of that variant reports.
     """
 
     name: str
@@ -28,6 +30,10 @@ class TaskEntry:
     views: tuple[str, ...] = ("default",)
     variants: tuple[str, ...] = ("procedural",)
     description: str = ""
+    variant_parts: dict[str, tuple[str, ...]] = field(default_factory=dict)
+
+    def parts_for(self, variant: str | None) -> tuple[str, ...]:
+        return self.variant_parts.get(variant or self.variants[0], self.parts)
 
 
 def check_choice(value: str | None, choices: tuple[str, ...], what: str, task: str) -> str:

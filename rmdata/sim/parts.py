@@ -1,8 +1,8 @@
-"""What both adapters do the same way with a part's segmented pixels: tell whether something in front of it hides some
-of it (``occluded_outline``, ``touches_border``), keep its axes from flipping between rounds (``PartTracker``), and
-give the scene table with or without the exact boxes beside it (``ExactBoxes``).
+"""What both adapters do the same way with a part's estimate: keep its axes from flipping between rounds
+(``PartTracker``), and give the scene table, with what the image shows beyond it (``rmdata.sim.view``), with or
+without the exact boxes beside it (``ExactBoxes``).
 
-Pure numpy/scipy on pixels and Parts: no simulator is imported here.
+Pure numpy on Parts: no simulator is imported here.
 """
 
 from __future__ import annotations
@@ -13,10 +13,8 @@ import numpy as np
 
 from rmdata.axes import follow_prior, part_from_points, share_inside
 from rmdata.records import Part, SceneInfo
+from rmdata.sim.view import view_notes
 
-# A part whose outline is covered, for more than this share, by something nearer to the camera (the robot, another
-# part), or that the image's border cuts, counts as partly occluded: its box then comes from what stays visible.
-OCCLUDED_OUTLINE = 0.1
 POINTS = "points"
 POINTS_OCCLUDED = "points-occluded"  # Part.source of a points estimate of a partly occluded part
 # A partly occluded part whose visible points all lie in last round's box (within HOLD_MARGIN) did not move: last
@@ -24,38 +22,6 @@ POINTS_OCCLUDED = "points-occluded"  # Part.source of a points estimate of a par
 # its extents would reorder its axes.
 HOLD_MARGIN = 0.003  # m
 HOLD_SHARE = 0.97
-
-
-def occluded_outline(mask: np.ndarray, depth: np.ndarray, seg: np.ndarray, occluder_ids, ring: int = 2) -> float:
-    """Fraction of a part's outline (the ``ring`` pixels around its mask) covered by an occluder *in front of* the
-    part: nearer to the camera than the part's own pixels next to it (an arm behind the part does not count)."""
-    from scipy.ndimage import binary_dilation, grey_dilation
-
-    ys, xs = np.nonzero(mask)
-    if len(ys) == 0:
-        return 0.0
-    # Work on the part's neighbourhood only (a part covers a few hundred of 65k pixels: 50x less morphology); the
-    # margin keeps every outline pixel and its depth window inside the crop.
-    m = 2 * ring + 1
-    y0, y1 = max(0, ys.min() - m), min(mask.shape[0], ys.max() + m + 1)
-    x0, x1 = max(0, xs.min() - m), min(mask.shape[1], xs.max() + m + 1)
-    mask, depth, seg = mask[y0:y1, x0:x1], depth[y0:y1, x0:x1], seg[y0:y1, x0:x1]
-    outline = binary_dilation(mask, iterations=ring) & ~mask
-    n = int(outline.sum())
-    if n == 0:
-        return 0.0
-    beside = grey_dilation(np.where(mask, depth, 0.0), size=2 * ring + 1)  # the part's farthest depth nearby
-    front = outline & np.isin(seg, occluder_ids) & (depth > 0) & (depth < beside)
-    return float(front.sum()) / n
-
-
-def touches_border(mask: np.ndarray) -> bool:
-    """The part runs off the image: the camera cannot see all of it."""
-    return bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
-
-
-def is_occluded(mask: np.ndarray, depth: np.ndarray, seg: np.ndarray, occluder_ids) -> bool:
-    return touches_border(mask) or occluded_outline(mask, depth, seg, occluder_ids) > OCCLUDED_OUTLINE
 
 
 class PartTracker:
@@ -102,23 +68,33 @@ class PartTracker:
         self._last = dict(snapshot)
 
 
-__all__ = ["OCCLUDED_OUTLINE", "POINTS", "POINTS_OCCLUDED", "PartTracker", "is_occluded", "occluded_outline",
-           "touches_border"]
+__all__ = ["ExactBoxes", "POINTS", "POINTS_OCCLUDED", "PartTracker"]
 
 
 class ExactBoxes:
     """``scene`` and ``scene_with_truth`` for an adapter whose ``_scene(obs, truth)`` returns the scene table and, when
-    ``truth``, the exact boxes of the same frame."""
+    ``truth``, the exact boxes of the same frame; ``_view_ids()`` the segmentation ids of each part, of the gripper
+    and of the rest of the arm, and ``_held_parts()`` the parts the fingers hold (for ``SceneInfo.seen``)."""
 
     def _scene(self, obs, truth: bool) -> tuple[SceneInfo, list[Part]]:
         raise NotImplementedError
 
+    def _view_ids(self) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def _held_parts(self) -> set[str]:
+        return set()
+
+    def _seen(self, obs) -> tuple[str, ...]:
+        parts, gripper, arm = self._view_ids()
+        return view_notes(obs.depth, obs.segmentation, parts, gripper, arm, self._held_parts())
+
     def scene(self, obs) -> SceneInfo:
-        return self._scene(obs, truth=False)[0]
+        return replace(self._scene(obs, truth=False)[0], seen=self._seen(obs))
 
     def scene_with_truth(self, obs) -> tuple[SceneInfo, SceneInfo]:
         """The scene table exactly as ``scene`` gives it (the part tracker advances the same way), and the exact
         boxes of the same moment (what ``scene_source="mesh"`` gives): for measuring the estimates."""
         est, exact = self._scene(obs, truth=True)
+        est = replace(est, seen=self._seen(obs))
         return est, SceneInfo(tuple(exact), est.gripper)
-

@@ -10,7 +10,8 @@ from scipy.spatial.transform import Rotation
 
 from rmdata.axes import part_from_points
 from rmdata.records import Part
-from rmdata.sim.parts import POINTS_OCCLUDED, PartTracker, is_occluded, touches_border
+from rmdata.sim.parts import POINTS_OCCLUDED, PartTracker
+from rmdata.sim.view import is_occluded, touches_border
 
 CUBE = 0.04
 

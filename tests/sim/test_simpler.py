@@ -34,3 +34,30 @@ def test_absent_assets_say_what_is_missing_and_how_to_get_it(tmp_path, monkeypat
 def test_google_robot_tasks_have_no_simpler_scene_in_maniskill3(task):
     with pytest.raises(ConfigError, match="ManiSkill2"):
         get_task(task).make(variant="simpler")
+
+
+@pytest.mark.parametrize("task", SIMPLER_TASKS)
+def test_simpler_scenes_report_the_registry_part_names_of_their_variant(task):
+    entry = get_task(task)
+    names = entry.parts_for("simpler")
+    assert names == tuple(simpler.SIMPLER_SCENES[task][1])
+    # the manipulated object is the procedural scene's (SIMPLER's spoon is one mesh: "spoon", not "spoon handle")
+    assert names[0].split()[0] == entry.parts_for("procedural")[0].split()[0]
+    assert entry.parts_for(None) == entry.parts
+    assert set(names) - {"spoon"} <= set(entry.parts)
+
+
+def test_the_recorded_control_mode_is_the_one_the_env_runs():
+    """A spec that asks for another controller (SIMPLER's WidowX takes delta targets) records it, not pd_ee_pose."""
+    import dataclasses
+
+    from rmdata.sim.maniskill.adapter import ManiSkillSim
+    from rmdata.sim.maniskill.tasks import SUITE, maniskill_task
+
+    spec = dataclasses.replace(maniskill_task(SUITE[0]), env_kwargs={"control_mode": "pd_ee_delta_pose"})
+    sim = ManiSkillSim(spec, image_size=64)
+    try:
+        assert sim.task.reset_kwargs["control_mode"] == "pd_ee_delta_pose"
+        assert sim._u.control_mode == "pd_ee_delta_pose"
+    finally:
+        sim.close()

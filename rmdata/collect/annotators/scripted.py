@@ -113,7 +113,9 @@ class ScriptedAnnotator:
                         "lateral axis must be perpendicular to it.")
         a = ctx.action
         part = table.get(main) if main else None
-        if a is not None and part is not None and a.gripper == 1 and not ctx.scene.gripper.closed:
+        # Closing a drawer starts with a fist, closed on purpose far from the handle.
+        fist = _plan_kind(ctx.instruction) == "close"
+        if a is not None and part is not None and a.gripper == 1 and not ctx.scene.gripper.closed and not fist:
             # Closing with the fingertips above the part's top grasps air: any teacher, whatever it wrote.
             top = float(part.center[2] + 0.5 * float(np.abs(np.array([part.longitudinal[2], part.binormal[2],
                                                                           part.normal[2]])) @ part.size))

@@ -8,7 +8,8 @@ outputs, and a reader (the annotator, a person) can find the mistake by comparin
 - ``early_close``: it misjudges the gripper, right above the part, to be at the grasp height already, and closes
   it where it is (a standalone step, as the base prompt asks), still above the part.
 
-Mistakes are made while the gripper is open (approaching), where a corrected one teaches something; a kind that
+Mistakes are made while the gripper is open (approaching), where a corrected one teaches something (closing a
+drawer, approached with a closed fist, misreads the handle's place); a kind that
 would change nothing in a given round (a wrong axis on a cube, an early close with nothing below) is not offered;
 ``ScriptedTeacher`` also checks that the misread answer differs from the true one.
 """
@@ -40,12 +41,14 @@ def _elongated(p: Part) -> bool:
     return float(p.size.max()) >= 1.3 * float(p.size.min())
 
 
-def applicable(kind: str, scene: SceneInfo, part: Part) -> bool:
+def applicable(kind: str, scene: SceneInfo, part: Part, plan_kind: str = "place") -> bool:
     g = scene.gripper
     if g.closed:
         # Mistakes while carrying (a part released too low, beside its target) can leave a scene no hint can mend
-        # within the round budget; the approach is where a corrected mistake teaches something.
-        return False
+        # within the round budget; the approach is where a corrected mistake teaches something. Closing a drawer
+        # is done with a fist that carries nothing: there the whole approach is made closed, and a misread handle
+        # sends the push beside or below the line it should take.
+        return plan_kind == "close" and kind in ("off_y", "too_low")
     if kind == "wrong_axis":
         return _elongated(part)
     if kind == "early_close":
@@ -69,7 +72,7 @@ def choose(rng: random.Random, plan: Plan, scene: SceneInfo, made: frozenset[str
     part = manipulated_part(plan, scene)
     if part is None:
         return None
-    kinds = [k for k in NOISE_KINDS if k not in made and applicable(k, scene, part)]
+    kinds = [k for k in NOISE_KINDS if k not in made and applicable(k, scene, part, plan.kind)]
     return rng.choice(kinds) if kinds else None
 
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import random
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -97,6 +97,9 @@ class ScriptedTeacher:
         plan = plan_from_instruction(instruction)
         turn = Turn(hint=users[-1].hint, last_action=_last_action(conversation),
                     unreachable=tuple(_unreachable_actions(conversation)), first=len(users) == 1)
+        # What the last image shows beyond the table, when the loop says it (the oracle reads no pixels).
+        seen = conversation.seen[-1] if len(conversation.seen) == len(conversation.images) and conversation.seen else ()
+        scene = replace(scene, seen=tuple(seen))
         answer = _Solver(plan, instruction, scene, turn).answer()
         mistake = None
         # Never right after a hint (the hint is answered) nor twice in a row (the annotator gets to name each one).
@@ -194,6 +197,8 @@ class _Solver:
                      f"and its normal axis is {vec_text(p.normal)}.")
         self.say(f"The gripper is at {vec_text(g.position)}, pointing along {vec_text(g.longitudinal)}, "
                  f"and it is {'closed' if g.closed else 'open'}.")
+        for clause in self.scene.seen:
+            self.say(f"In the image, {clause}.")
         if self.turn.hint:
             self.say(self.reaction(self.turn.hint))
         if self.plan.kind in ("open", "close", "push"):

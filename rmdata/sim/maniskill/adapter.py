@@ -29,12 +29,14 @@ from rmdata.axes import (
 )
 from rmdata.errors import RendererError, SimulatorError
 from rmdata.records import GoalPose, GripperPose, Outcome, Part, SceneInfo
-from rmdata.sim.parts import ExactBoxes, PartTracker, is_occluded, occluded_outline
+from rmdata.sim.parts import ExactBoxes, PartTracker
 from rmdata.sim.rendering import VULKAN_HELP
 from rmdata.sim.simulator import Observation, TaskInfo, deproject
+from rmdata.sim.view import is_occluded, occluded_outline
 
 __all__ = ["ManiSkillSim", "ManiSkillTask", "collision_vertices", "occluded_outline", "task_success"]
 
+GRIPPER_LINK_WORDS = ("hand", "finger", "tcp", "gripper")  # the robot links that are the gripper, by name
 POSITION_TOLERANCE = 0.01  # m: a move that ends closer than this counts as reached
 ANGLE_TOLERANCE_DEG = 5.0
 CONVERGED_POSITION = 0.002  # m: stop stepping early once this close and still
@@ -179,13 +181,14 @@ class ManiSkillSim(ExactBoxes):
         self._obs_mode = self._u._obs_mode
         self.task = TaskInfo(name=task.name, instruction=task.instruction, env_id=task.env_id,
                              env_version=f"mani_skill {mani_skill.__version__}",
-                             reset_kwargs={"obs_mode": kwargs["obs_mode"], "control_mode": "pd_ee_pose",
+                             reset_kwargs={"obs_mode": kwargs["obs_mode"], "control_mode": kwargs["control_mode"],
                                            "image_size": image_size, "scene_source": scene_source})
         self._gripper_cmd = 1.0  # +1 open
         self._R0 = np.eye(3)
         self._axes0 = (np.array([0.0, 0.0, -1.0]), np.array([0.0, 1.0, 0.0]))
         self._last_obs: dict | None = None
         self._robot_seg_ids: np.ndarray | None = None
+        self._hand_seg_ids: np.ndarray | None = None
         self._part_seg_ids: dict[str, int] | None = None
         self._tracker = PartTracker()
 
@@ -208,7 +211,7 @@ class ManiSkillSim(ExactBoxes):
         try:
             obs, _ = self._u.reset(seed=int(seed), options={"reconfigure": True} if self.fresh_physics else None)
             if self.fresh_physics:
-                self._robot_seg_ids = self._part_seg_ids = None  # new entities
+                self._robot_seg_ids = self._hand_seg_ids = self._part_seg_ids = None  # new entities
         except Exception as e:
             raise SimulatorError(f"reset of {self.spec.env_id} failed: {e}") from e
         self._gripper_cmd = 1.0
@@ -254,6 +257,25 @@ class ManiSkillSim(ExactBoxes):
             self._robot_seg_ids = np.array([int(_as_np(l.per_scene_id).reshape(-1)[0])
                                             for l in self._u.agent.robot.links])
         return self._robot_seg_ids
+
+    def _view_ids(self) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+        if self._hand_seg_ids is None:  # fixed until the scene is rebuilt, as the robot's ids
+            hand = [int(_as_np(l.per_scene_id).reshape(-1)[0]) for l in self._u.agent.robot.links
+                    if any(w in l.name for w in GRIPPER_LINK_WORDS)]
+            self._hand_seg_ids = np.array(hand, dtype=np.int64)
+        robot = self._robot_ids()
+        arm = robot[~np.isin(robot, self._hand_seg_ids)]
+        return ({n: np.array([i]) for n, i in self._part_ids().items()}, self._hand_seg_ids, arm)
+
+    def _held_parts(self) -> set[str]:
+        held = set()
+        for name, attr in self.spec.parts.items():
+            try:
+                if bool(_as_np(self._u.agent.is_grasping(self._part_object(attr))).reshape(-1)[0]):
+                    held.add(name)
+            except Exception:  # an agent without is_grasping, or an object it cannot test: say nothing of it
+                return set()
+        return held
 
     def _part_ids(self) -> dict[str, int]:
         if self._part_seg_ids is None:  # fixed until the scene is rebuilt

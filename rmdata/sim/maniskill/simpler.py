@@ -19,7 +19,9 @@ import numpy as np
 
 from rmdata.errors import ConfigError, SimulatorError
 
-# task -> (ManiSkill3 env id, {part name: entry of the env's ``objs`` dict}, instruction)
+# task -> (ManiSkill3 env id, {part name: entry of the env's ``objs`` dict}, instruction). The names are the
+# procedural scenes' where the object is the same; SIMPLER's spoon is one mesh with one segmentation id, so it is
+# "spoon" (the procedural spoon's handle and bowl are two links). The first part is the manipulated one.
 SIMPLER_SCENES = {
     "stack_cube": ("StackGreenCubeOnYellowCubeBakedTexInScene-v1",
                    {"green cube": "objs[baked_green_cube_3cm]", "yellow cube": "objs[baked_yellow_cube_3cm]"},
@@ -34,6 +36,15 @@ SIMPLER_SCENES = {
 WIDOWX_CONTROL = "arm_pd_ee_target_delta_pose_align2_gripper_pd_joint_pos"
 MAX_STEP_POS = 0.02  # m per control step: the delta controller is driven in small bounded steps
 MAX_STEP_ROT = 0.15  # rad per control step
+
+
+def simpler_parts(task: str) -> tuple[str, ...]:
+    """The part names a SIMPLER scene reports, manipulated part first (the task registry lists them per variant)."""
+    return tuple(SIMPLER_SCENES[task][1])
+
+
+def _first_part(name: str):
+    return lambda env: name
 
 
 def asset_dir() -> Path:
@@ -69,7 +80,7 @@ def make_simpler(task: str, **options):
 
     env_id, parts, instruction = SIMPLER_SCENES[task]
     spec = ManiSkillTask(task, env_id, instruction, parts, task_success, f"SIMPLER real2sim scene {env_id}",
-                         env_kwargs={"control_mode": WIDOWX_CONTROL})
+                         env_kwargs={"control_mode": WIDOWX_CONTROL}, main_part_of=_first_part(next(iter(parts))))
     return _simpler_sim_class()(spec, **options)
 
 

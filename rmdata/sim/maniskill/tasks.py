@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from rmdata.sim.entry import TaskEntry, check_choice
+from rmdata.sim.maniskill.simpler import simpler_parts
 
 SIMPLER_TASKS = ("stack_cube", "put_carrot_on_plate", "put_spoon_on_towel")  # those with a ManiSkill3 real2sim scene
 
@@ -91,6 +92,7 @@ def _make(task: SuiteTask):
 SUITE_TASKS: dict[str, TaskEntry] = {
     t.name: TaskEntry(t.name, "maniskill3", t.instruction, tuple(t.parts), _make(t),
                       variants=("procedural", "simpler") if t.name in SIMPLER_TASKS else ("procedural",),
+                      variant_parts={"simpler": simpler_parts(t.name)} if t.name in SIMPLER_TASKS else {},
                       description=f"ManiSkill3 procedural scene {t.env_id}: {t.description}")
     for t in SUITE}
 

@@ -23,10 +23,12 @@ from rmdata.axes import DegenerateCloudError, angle_between_deg, frame_from_axes
 from rmdata.errors import RendererError, SimulatorError
 from rmdata.records import GoalPose, GripperPose, Outcome, Part, SceneInfo
 from rmdata.sim.metaworld.spec import VIEWS, MetaWorldTask, PartSpec
-from rmdata.sim.parts import ExactBoxes, PartTracker, is_occluded
+from rmdata.sim.parts import ExactBoxes, PartTracker
 from rmdata.sim.rendering import MUJOCO_GL_HELP, select_gl_backend
 from rmdata.sim.simulator import Observation, TaskInfo, deproject
+from rmdata.sim.view import is_occluded
 
+GRIPPER_BODY_WORDS = ("hand", "claw", "pad")  # the Sawyer's bodies that are its gripper, by name
 POSITION_TOLERANCE = 0.01  # m: a move that ends closer than this counts as reached
 ANGLE_NOTE_DEG = 5.0  # an asked orientation further than this from the fixed one is mentioned in the outcome
 CONVERGED_POSITION = 0.002  # m: stop stepping once this close ...
@@ -171,6 +173,9 @@ class MetaWorldSim(ExactBoxes):
         robot = [g for g in range(model.ngeom) if model.body_rootid[model.geom_bodyid[g]] == robot_root]
         self._occluders = {name: np.array(robot + [g for n, gs in self._part_geoms.items() if n != name for g in gs])
                            for name in self._part_geoms}
+        hand = [g for g in robot if any(w in model.body(model.geom_bodyid[g]).name for w in GRIPPER_BODY_WORDS)]
+        self._view = ({n: np.array(gs) for n, gs in self._part_geoms.items()}, np.array(hand, dtype=np.int64),
+                      np.array([g for g in robot if g not in hand], dtype=np.int64))
         self._tracker = PartTracker()
         lo, hi = np.asarray(env.mocap_low, float), np.asarray(env.mocap_high, float)
         self._hand_box = (lo, hi)
@@ -208,6 +213,12 @@ class MetaWorldSim(ExactBoxes):
 
     def gripper_pose(self) -> GripperPose:
         return GripperPose(self._tcp(), LONGITUDINAL, BINORMAL, closed=self._grip_cmd > 0, opening=self._finger_gap())
+
+    def _view_ids(self) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+        return self._view
+
+    def _held_parts(self) -> set[str]:
+        return {self.spec.main_part} if self.grasped() else set()
 
     def grasped(self) -> bool:
         """Both finger pads press on the manipulated part."""

@@ -166,3 +166,28 @@ def test_praise_only_answers_a_fixed_problem():
     assert hint_kind(ann.hint(_ctx(sc, wrong, "carrot"))) == "off_xy"
     assert hint_kind(ann.hint(_ctx(sc, honest, "carrot"))) == "praise"  # the correction worked
     assert ann.hint(_ctx(sc, honest, "carrot")) is None  # and once only
+
+
+DRAWER = [part("drawer handle", [0.2, 0.0, 0.25], [0.1, 0.02, 0.02]),
+          part("drawer front", [0.18, 0.0, 0.25], [0.3, 0.02, 0.15]),
+          part("cabinet", [0.0, 0.0, 0.25], [0.4, 0.4, 0.5])]
+
+
+def test_closing_a_drawer_errs_on_the_closed_fist_approach_and_its_first_close_is_no_mistake():
+    plan = plan_from_instruction("close the drawer")
+    fist = scene(DRAWER, gripper=(0.4, 0.0, 0.3), closed=True)
+    handle = DRAWER[0]
+    assert noise.applicable("off_y", fist, handle, plan.kind) and noise.applicable("too_low", fist, handle, plan.kind)
+    assert not noise.applicable("off_y", fist, handle, "place")  # carrying: never
+    assert not noise.applicable("wrong_axis", fist, handle, plan.kind)
+    text, made = one_turn("close the drawer", fist, "off_y")
+    assert made == "off_y"
+    # The first answer closes the fist on purpose, high above the handle: that is not closing too early.
+    opened = scene(DRAWER, gripper=(0.4, 0.0, 0.4))
+    text, _ = one_turn("close the drawer", opened)
+    a = parse_action(text)
+    assert a.gripper == 1
+    ctx = _ctx(opened, text, "drawer handle")
+    ctx = RoundContext(**{**vars(ctx), "instruction": "close the drawer"})
+    hint = ScriptedAnnotator(encourage=0.0).hint(ctx)
+    assert hint is None or hint_kind(hint) != "early_close", hint

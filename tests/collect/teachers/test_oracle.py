@@ -124,3 +124,19 @@ def test_drawer_open_approaches_from_the_front_pointing_in():
     held = scene([handle, front, cabinet], gripper=tuple(handle.center), closed=True)
     a = ask("open the drawer", held)
     assert a.gripper == 1 and (a.position - handle.center) @ u > 0.15  # pulls out along the sliding direction
+
+
+def test_what_the_image_shows_is_said_only_when_the_loop_says_it():
+    from rmdata.records import Image
+
+    carrot = box("carrot", [0.1, -0.1, 0.015], [0.11, 0.03, 0.03])
+    plate = box("plate", [0.05, 0.15, 0.008], [0.19, 0.19, 0.015])
+    msgs = (Message("user", first_prompt(scene([carrot, plate]), "put the carrot on the plate")),)
+    img = (Image(b"", "jpeg", 8, 8),)
+    seen = (("the gripper hides part of the carrot", "the plate runs off the edge of the image"),)
+    text = ScriptedTeacher().respond(Conversation(msgs, img, seen))
+    assert "In the image, the gripper hides part of the carrot." in text
+    assert "In the image, the plate runs off the edge of the image." in text
+    assert "In the image" not in ScriptedTeacher().respond(Conversation(msgs, img))
+    # notes that do not belong to the conversation's images (misaligned) are not trusted
+    assert "In the image" not in ScriptedTeacher().respond(Conversation(msgs, img + img, seen))

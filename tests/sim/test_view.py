@@ -1,0 +1,71 @@
+"""rmdata.sim.view on synthetic frames: what the image shows beyond the table is said only when true in the frame."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rmdata.sim.view import occluded_outline, outline_cover, view_notes
+
+CUBE, GRIPPER, ARM, PLATE, BOWL = 1, 2, 3, 4, 5
+
+
+def frame():
+    """A 64x64 frame: a cube (id 1) 1 m from the camera on a background 1.2 m away."""
+    seg = np.zeros((64, 64), dtype=np.int64)
+    depth = np.full((64, 64), 1.2)
+    seg[20:40, 20:40], depth[20:40, 20:40] = CUBE, 1.0
+    return seg, depth
+
+
+def notes(seg, depth, held=(), parts=None):
+    parts = parts or {"cube": np.array([CUBE]), "plate": np.array([PLATE])}
+    return view_notes(depth, seg, parts, np.array([GRIPPER]), np.array([ARM]), held)
+
+
+def test_a_free_part_in_full_view_gets_no_note():
+    seg, depth = frame()
+    assert notes(seg, depth) == ("the camera sees almost none of the plate",)
+
+
+def test_a_gripper_in_front_hides_part_of_it_and_one_behind_does_not():
+    seg, depth = frame()
+    seg[10:30, 15:22], depth[10:30, 15:22] = GRIPPER, 0.8  # over the cube's left edge, nearer to the camera
+    assert "the gripper hides part of the cube" in notes(seg, depth)
+    depth[seg == GRIPPER] = 1.1  # the same pixels, behind the cube
+    assert "the gripper hides part of the cube" not in notes(seg, depth)
+    # the arm is told apart from the gripper
+    seg[seg == GRIPPER] = ARM
+    depth[seg == ARM] = 0.8
+    out = notes(seg, depth)
+    assert "the robot arm hides part of the cube" in out and "the gripper hides part of the cube" not in out
+
+
+def test_touching_parts_at_one_depth_do_not_hide_each_other():
+    seg, depth = frame()
+    seg[20:40, 40:50], depth[20:40, 40:50] = PLATE, 0.995  # beside the cube, 5 mm nearer: touching, not in front
+    assert not any("hides" in n for n in notes(seg, depth))
+    depth[seg == PLATE] = 0.9
+    assert "the plate hides part of the cube" in notes(seg, depth)
+    # parts of one object never "hide" each other
+    seg[seg == PLATE] = BOWL
+    parts = {"spoon handle": np.array([CUBE]), "spoon bowl": np.array([BOWL])}
+    assert not any("hides" in n for n in notes(seg, depth, parts=parts))
+
+
+def test_held_border_and_hidden_parts():
+    seg, depth = frame()
+    seg[0:10, 50:64], depth[0:10, 50:64] = PLATE, 1.0
+    out = notes(seg, depth, held=("cube",))
+    assert out[0] == "the cube is held between the gripper's fingers"
+    assert "the plate runs off the edge of the image" in out
+    seg[seg == CUBE] = GRIPPER  # the gripper in front of all of it
+    assert "the camera sees almost none of the cube" in notes(seg, depth)
+
+
+def test_occluded_outline_is_the_one_group_cover_with_no_margin():
+    seg, depth = frame()
+    seg[10:30, 15:22], depth[10:30, 15:22] = GRIPPER, 0.995
+    mask = seg == CUBE
+    share = occluded_outline(mask, depth, seg, [GRIPPER])
+    assert 0.05 < share < 0.5
+    assert outline_cover(mask, depth, seg, {"g": np.array([GRIPPER])})["g"] == 0.0  # 5 mm is within the margin
