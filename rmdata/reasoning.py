@@ -4,6 +4,8 @@
   notation, ``Target: position [x, y, z]; longitudinal axis [..]; binormal axis [..]; gripper open|closed.`` The
   numbers are printed as the ACTION prints them, so a reader (or the audit) can check that the reasoning and the
   ACTION agree. Other teachers need not write it; the audit then says it found no statement.
+- The **table restatement**: a turn may restate a part's row in one of ``PART_LINES`` (``stated_parts`` reads them
+  back), so that a reader can compare what the teacher read with what the table says.
 - The **hint kinds**: what a hint is about, from its words ("off in y", "too low", ...). The scripted annotator
   writes hints of these kinds, the scripted oracle answers each kind, and the audit counts them, so all three read
   hints one way.
@@ -57,6 +59,52 @@ def stated_target(text: str) -> StatedTarget | None:
     g = found[-1].groups()
     vals = [float(x) for x in g[:9]]
     return StatedTarget(np.array(vals[0:3]), np.array(vals[3:6]), np.array(vals[6:9]), int(g[9] == "closed"))
+
+
+# The ways a turn restates a part's row of the scene table (the scripted oracle picks one per episode).
+PART_LINES = (
+    "The {name} is centred at {center} with size (l, w, h) {size}; its longitudinal axis is {longitudinal} and its "
+    "normal axis is {normal}.",
+    "The table puts the {name} at {center}, size (l, w, h) {size}, with longitudinal axis {longitudinal} and "
+    "normal axis {normal}.",
+    "From the table, the {name}: centre {center}, size (l, w, h) {size}, longitudinal axis {longitudinal}, normal "
+    "axis {normal}.",
+)
+_PART_FIELDS = ("center", "size", "longitudinal", "normal")
+
+
+def _part_line_re(template: str) -> re.Pattern[str]:
+    rx = re.escape(template).replace(re.escape("{name}"), r"(.+?)")
+    for f in _PART_FIELDS:
+        rx = rx.replace(re.escape("{" + f + "}"), _VEC)
+    return re.compile(r"^\s*" + rx.removesuffix(re.escape(".")), re.M)
+
+
+_PART_LINE_RES = tuple(_part_line_re(t) for t in PART_LINES)
+
+
+@dataclass(frozen=True)
+class StatedPart:
+    name: str
+    center: np.ndarray
+    size: np.ndarray
+    longitudinal: np.ndarray
+    normal: np.ndarray
+
+
+def stated_parts(text: str) -> list[StatedPart]:
+    """Every part row a turn restates, in any of ``PART_LINES``' forms, in the order written.
+
+    >>> [p.name for p in stated_parts("The table puts the carrot at [0.1, 0, 0.01], size (l, w, h) [0.1, 0.03, "
+    ...                                "0.03], with longitudinal axis [1, 0, 0] and normal axis [0, 0, 1].")]
+    ['carrot']
+    """
+    found = []
+    for rx in _PART_LINE_RES:
+        for m in rx.finditer(text):
+            v = [float(x) for x in m.groups()[1:]]
+            found.append((m.start(), StatedPart(m.group(1), *(np.array(v[i:i + 3]) for i in range(0, 12, 3)))))
+    return [p for _, p in sorted(found, key=lambda x: x[0])]
 
 
 # What a hint is about, tried in order; each kind is named by the words a hint of that kind must contain.

@@ -11,20 +11,16 @@ Every hint is of one of ``rmdata.reasoning.HINT_KINDS``, so that the oracle and 
 from __future__ import annotations
 
 import random
-import re
 
 import numpy as np
 
 from rmdata.axes import direction_angle_deg
 from rmdata.collect.annotators.base import RoundContext
 from rmdata.instruction import plan_from_instruction
+from rmdata.reasoning import stated_parts
 
 MISREAD = 0.015  # m: a stated centre or height this far from the table's is a misreading worth a hint
 MISREAD_AXIS_DEG = 30.0
-_NUM = r"[-+]?\d*\.?\d+"
-_VEC = rf"\[\s*({_NUM}),\s*({_NUM}),\s*({_NUM})\s*\]"
-_STATED_PART = re.compile(rf"^The (.+?) is centred at {_VEC} with size \(l, w, h\) {_VEC}; its longitudinal axis is "
-                          rf"{_VEC}", re.M)
 
 
 def _tilt_deg(q_wxyz) -> float:
@@ -91,13 +87,12 @@ class ScriptedAnnotator:
         text = ctx.assistant_text
         table = {p.name: p for p in ctx.scene.parts}
         main = ctx.main_part
-        for m in _STATED_PART.finditer(text):
-            name = m.group(1)
+        for sp in stated_parts(text):
+            name = sp.name
             if name not in table or (main and name != main):
                 continue
             part = table[name]
-            stated = np.array([float(x) for x in m.groups()[1:4]])
-            axis = np.array([float(x) for x in m.groups()[7:10]])
+            stated, axis = sp.center, sp.longitudinal
             off = stated - part.center
             if abs(off[1]) > MISREAD or abs(off[0]) > MISREAD:
                 k = 1 if abs(off[1]) >= abs(off[0]) else 0

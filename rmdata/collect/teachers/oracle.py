@@ -14,6 +14,7 @@ axis, a close too early), so that the annotator's hints matter; ``last_call["mis
 
 from __future__ import annotations
 
+import hashlib
 import random
 import re
 from dataclasses import dataclass, replace
@@ -47,6 +48,7 @@ from rmdata.collect.teachers.geometry import (
     vec_text,
 )
 from rmdata.collect.teachers.oracle_contact import contact_step
+from rmdata.collect.teachers.phrasing import Voice
 from rmdata.errors import ActionParseError
 from rmdata.instruction import Plan, plan_from_instruction
 from rmdata.prompt import parse_scene_text
@@ -97,17 +99,20 @@ class ScriptedTeacher:
         plan = plan_from_instruction(instruction)
         turn = Turn(hint=users[-1].hint, last_action=_last_action(conversation),
                     unreachable=tuple(_unreachable_actions(conversation)), first=len(users) == 1)
+        # The phrasing follows from the episode's first prompt (its scene, so its seed) and nothing else: an episode
+        # speaks alike in every turn, on a resume, and through a server that knows no episode seeds.
+        voice = Voice(f"{self.seed}-{hashlib.sha256(users[0].text.encode()).hexdigest()[:16]}")
         # What the last image shows beyond the table, when the loop says it (the oracle reads no pixels).
         seen = conversation.seen[-1] if len(conversation.seen) == len(conversation.images) and conversation.seen else ()
         scene = replace(scene, seen=tuple(seen))
-        answer = _Solver(plan, instruction, scene, turn).answer()
+        answer = _Solver(plan, instruction, scene, turn, voice=voice).answer()
         mistake = None
         # Never right after a hint (the hint is answered) nor twice in a row (the annotator gets to name each one).
         if self.noise and not turn.hint and not self._erred_last and self._rng.random() < self.noise:
             kind = noise.choose(self._rng, plan, scene, frozenset(self._made))
             if kind is not None:
                 wrong = _Solver(plan, instruction, noise.misread(kind, plan, scene, self._rng), turn,
-                                misjudge_height=kind == "early_close").answer()
+                                misjudge_height=kind == "early_close", voice=voice).answer()
                 if _action_of(wrong) != _action_of(answer):  # a misreading that changes nothing is no mistake
                     answer, mistake = wrong, kind
                     self._made.add(kind)
@@ -173,8 +178,10 @@ PLAN_TEXT = {
 class _Solver:
     """One round's reasoning. Keeps the text in the order the paper's examples use."""
 
-    def __init__(self, plan: Plan, instruction: str, scene: SceneInfo, turn: Turn, misjudge_height: bool = False):
+    def __init__(self, plan: Plan, instruction: str, scene: SceneInfo, turn: Turn, misjudge_height: bool = False,
+                 voice: Voice | None = None):
         self.plan, self.instruction, self.scene, self.turn = plan, instruction, scene, turn
+        self.voice = voice or Voice()
         self.misjudge_height = misjudge_height  # the early_close mistake: above the part counts as at grasp height
         self.lines: list[str] = []
 
@@ -186,19 +193,19 @@ class _Solver:
         if self.turn.first:
             self.say("Plan: " + steps)
         else:
-            self.say("I keep to the plan of my first answer and go on with the step the scene is at.")
+            self.say(self.voice.phrase("keep_plan"))
 
     def answer(self) -> str:
         g = self.scene.gripper
-        self.say(f"Scene analysis: the task is to {self.instruction}.")
+        v = self.voice
+        self.say(v.phrase("task", instruction=self.instruction))
         for p in self.scene.parts:
-            self.say(f"The {p.name} is centred at {vec_text(p.center)} with size (l, w, h) {vec_text(p.size)}; "
-                     f"its longitudinal axis is {vec_text(p.longitudinal)} "
-                     f"and its normal axis is {vec_text(p.normal)}.")
-        self.say(f"The gripper is at {vec_text(g.position)}, pointing along {vec_text(g.longitudinal)}, "
-                 f"and it is {'closed' if g.closed else 'open'}.")
+            self.say(v.phrase("part", name=p.name, center=vec_text(p.center), size=vec_text(p.size),
+                              longitudinal=vec_text(p.longitudinal), normal=vec_text(p.normal)))
+        self.say(v.phrase("gripper", position=vec_text(g.position), longitudinal=vec_text(g.longitudinal),
+                          state="closed" if g.closed else "open"))
         for clause in self.scene.seen:
-            self.say(f"In the image, {clause}.")
+            self.say(v.phrase("seen", clause=clause))
         if self.turn.hint:
             self.say(self.reaction(self.turn.hint))
         if self.plan.kind in ("open", "close", "push"):
@@ -317,10 +324,8 @@ class _Solver:
         top = (h if is_round(src) else src.center[2] + h / 2)
         grasp_z, grasp_why = grasp_height(src)
         b, why = grasp_binormal(src, g.binormal)
-        self.say(f"Since the {src.name} rests on the table (z = 0), its top is at about {top:.3f} m; {grasp_why}.")
-        self.say(f"Axes: for a table-top grasp the gripper longitudinal axis is "
-                 f"[0, 0, -1] (pointing down). The gripper "
-                 f"lateral (binormal) axis must be perpendicular to the {src.name}'s longitudinal axis: {why}.")
+        self.say(self.voice.phrase("rests", part=src.name, top=top, why=grasp_why))
+        self.say(self.voice.phrase("down_axes", part=src.name, why=why))
         dxy = float(np.linalg.norm(gp[:2] - src.center[:2]))
         pre_z = top + PREGRASP_CLEARANCE
         kept, angle, kept_why = binormal_fit(src, g.binormal, b)
@@ -344,9 +349,13 @@ class _Solver:
         if dxy <= ALIGN_XY and gp[2] > grasp_z:
             turn = (f"keeping the orientation ({kept_why})" if kept else
                     f"turning the binormal from {vec_text(g.binormal)} to {vec_text(b)} ({angle:.0f} degrees off)")
-            self.say(f"Current step 2: the gripper is above the {src.name} ({dxy * 100:.1f} cm off centre; the gripper "
-                     f"hides part of it, so its centre estimate is rough now), so I lower it straight down to the "
-                     f"grasp height z = {grasp_z:.3f}, {turn}, and keep the gripper open.")
+            # Said only when the image shows it: the gripper then hides part of the part, and the table's centre
+            # of it comes from what stays visible.
+            hidden = ("; the gripper hides part of it, so its centre estimate is rough now"
+                      if f"the gripper hides part of the {src.name}" in self.scene.seen else "")
+            self.say(f"Current step 2: the gripper is above the {src.name} ({dxy * 100:.1f} cm off centre{hidden}), "
+                     f"so I lower it straight down to the grasp height z = {grasp_z:.3f}, {turn}, and keep the "
+                     "gripper open.")
             return (np.array([gp[0], gp[1], grasp_z]), g.longitudinal if kept else DOWN, g.binormal if kept else b,
                     0, f"if the fingers surround the {src.name}, close the gripper; if it was pushed, move above it "
                        "again.")
@@ -354,8 +363,7 @@ class _Solver:
             self.say(f"The gripper is low ({gp[2]:.3f} m) and not above the {src.name}: moving sideways now could "
                      f"knock it over. I first move straight up to z = {pre_z:.3f}.")
             return np.array([gp[0], gp[1], pre_z]), DOWN, b, 0, f"then move above the {src.name}."
-        self.say(f"Current step 1: move above the {src.name}. To avoid a collision I add an offset of "
-                 f"{PREGRASP_CLEARANCE:.2f} m above its top: z = {top:.3f} + {PREGRASP_CLEARANCE:.2f} = {pre_z:.3f}.")
+        self.say(self.voice.phrase("above", part=src.name, clear=PREGRASP_CLEARANCE, top=top, z=pre_z))
         return np.array([src.center[0], src.center[1], pre_z]), DOWN, b, 0, (
             f"if the gripper is right above the {src.name}, lower it to z = {grasp_z:.3f}; "
             "if it is off, correct the position first.")
@@ -385,8 +393,7 @@ class _Solver:
         # Once lowered over the target, the gripper and the held part hide the target from the camera and its centre
         # estimate drifts: trust the position already reached rather than lifting again.
         align = ALIGN_XY if gp[2] >= carry_z - 0.02 else 2 * ALIGN_XY
-        self.say(f"The {src.name} is held in the gripper; its bottom is {below:.3f} m below the gripper. "
-                 f"It goes to {rel.what}, whose surface is at about {rel.top:.3f} m.")
+        self.say(self.voice.phrase("held", part=src.name, below=below, where=rel.what, top=rel.top))
         if dxy > align and gp[2] < carry_z - 0.02:
             self.say(f"Current step 4: lift the {src.name} to z = {carry_z:.3f} ({TRANSPORT_CLEARANCE:.2f} m of "
                      f"clearance) before moving sideways, keeping the gripper closed.")

@@ -69,14 +69,10 @@ def _drawer(solver, opening: bool):
     # The fingers are alike: of b and -b take the one nearer the current binormal (the least turn).
     if b @ g.binormal < 0:
         b = -b
-    solver.say(f"The drawer slides along {vec_text(u)} (from the cabinet's centre out through the drawer front). "
-               f"The handle bar runs along {vec_text(bar)}.")
+    solver.say(solver.voice.phrase("slide", u=vec_text(u), bar=vec_text(bar)))
     aim = (f"into the cabinet and {VERTICAL_BAR_DOWN_DEG:.0f} degrees down, since the bar is vertical"
            if vertical else "into the cabinet, level, since the bar is horizontal")
-    solver.say(f"Axes: to reach the handle from the front the gripper longitudinal axis points {aim}: "
-               f"{vec_text(l)}. Its lateral (binormal) axis must be perpendicular to the handle bar, so that the "
-               f"fingers close across it, and to the pointing direction: {vec_text(l)} x {vec_text(bar)} gives "
-               f"{vec_text(b)}.")
+    solver.say(solver.voice.phrase("bar_axes", aim=aim, l=vec_text(l), bar=vec_text(bar), b=vec_text(b)))
     if opening:
         solver.plan_once("1) move in front of the handle; 2) move onto it; 3) close the gripper on it; 4) pull the "
                    "drawer out along the sliding direction; 5) open the gripper.")
@@ -105,8 +101,7 @@ def _drawer(solver, opening: bool):
     sticking_out = float(handle.center @ u) - float(front.center @ u)
     depth_now = float(handle.center @ u) - face - sticking_out
     push_to = handle.center - (max(depth_now, 0.0) + 0.02) * u
-    solver.say(f"The cabinet's front face is at {face:.3f} m along {vec_text(u)}; the drawer front stands "
-               f"{max(depth_now, 0.0):.3f} m out of it.")
+    solver.say(solver.voice.phrase("face", face=face, u=vec_text(u), out=max(depth_now, 0.0)))
     if not g.closed:
         solver.say("Current step 1: closing the gripper is a standalone step; I close it where it is.")
         return gp, g.longitudinal, g.binormal, 1, "then move in front of the drawer."

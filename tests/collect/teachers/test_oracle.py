@@ -135,8 +135,26 @@ def test_what_the_image_shows_is_said_only_when_the_loop_says_it():
     img = (Image(b"", "jpeg", 8, 8),)
     seen = (("the gripper hides part of the carrot", "the plate runs off the edge of the image"),)
     text = ScriptedTeacher().respond(Conversation(msgs, img, seen))
-    assert "In the image, the gripper hides part of the carrot." in text
-    assert "In the image, the plate runs off the edge of the image." in text
-    assert "In the image" not in ScriptedTeacher().respond(Conversation(msgs, img))
+    assert "the gripper hides part of the carrot." in text and "the plate runs off the edge of the image." in text
+    assert "hides part" not in ScriptedTeacher().respond(Conversation(msgs, img))
     # notes that do not belong to the conversation's images (misaligned) are not trusted
-    assert "In the image" not in ScriptedTeacher().respond(Conversation(msgs, img + img, seen))
+    assert "hides part" not in ScriptedTeacher().respond(Conversation(msgs, img + img, seen))
+
+
+def test_the_phrasing_is_one_per_episode_and_varies_across_episodes():
+    from rmdata.reasoning import stated_parts
+
+    plate = box("plate", [0.05, 0.15, 0.008], [0.19, 0.19, 0.015])
+    texts = {}
+    for seed in range(12):
+        # episodes differ by their scene: the carrot a little elsewhere in each
+        moved = box("carrot", [0.1 + 0.001 * seed, -0.1, 0.015], [0.11, 0.03, 0.03])
+        msgs = (Message("user", first_prompt(scene([moved, plate]), "put the carrot on the plate")),)
+        texts[seed] = ScriptedTeacher().respond(Conversation(msgs))
+        assert ScriptedTeacher().respond(Conversation(msgs)) == texts[seed]  # the same episode speaks alike
+        # whatever the phrasing, the table restatement reads back as the table, and the target is the same one
+        assert [p.name for p in stated_parts(texts[seed])] == ["carrot", "plate"]
+        assert np.allclose(stated_parts(texts[seed])[0].center, moved.center)
+    firsts = {texts[s].split("\n")[1] for s in texts}
+    assert len(firsts) >= 2  # episodes differ in their phrasing
+    assert all(np.allclose(parse_action(texts[s]).position[:2], [0.1 + 0.001 * s, -0.1]) for s in texts)
