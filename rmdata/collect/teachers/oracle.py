@@ -58,6 +58,8 @@ from rmdata.records import Conversation, GoalPose, Part, SceneInfo
 NOISE_KINDS = noise.NOISE_KINDS
 UNREACHABLE_FEEDBACK = "The last move did not reach its target"  # how the loop's feedback line starts
 
+DONE_CLAIM = "is already where the task wants it"  # how an answer says the part needs no more moving
+REPLACE_CLAIM = "place it closer to the centre"  # how an answer sets out to place a misplaced part again
 _TASK_RE = re.compile(r"The task:\s*(.+?)\.?\s*$", re.M)
 
 
@@ -97,7 +99,10 @@ class ScriptedTeacher:
         if scene is None:
             raise ValueError("the last user turn holds no scene information")
         plan = plan_from_instruction(instruction)
+        answers = [m.text for m in conversation.messages if m.role == "assistant"]
         turn = Turn(hint=users[-1].hint, last_action=_last_action(conversation),
+                    claimed_done=bool(answers) and DONE_CLAIM in answers[-1],
+                    replacing=any(REPLACE_CLAIM in a for a in answers),
                     unreachable=tuple(_unreachable_actions(conversation)), first=len(users) == 1)
         # The phrasing follows from the episode's first prompt (its scene, so its seed) and nothing else: an episode
         # speaks alike in every turn, on a resume, and through a server that knows no episode seeds.
@@ -130,6 +135,8 @@ class Turn:
     last_action: GoalPose | None = None
     unreachable: tuple[GoalPose, ...] = ()  # every earlier ACTION the loop reported it could not reach
     first: bool = True  # the conversation's first answer: the plan is set out in full
+    claimed_done: bool = False  # the last answer said the part already lay where the task wants it
+    replacing: bool = False  # an earlier answer set out to pick the part up again and place it more precisely
 
 
 def _last_action(conversation: Conversation) -> GoalPose | None:
@@ -303,10 +310,18 @@ class _Solver:
         if self.plan.kind in ("place", "near"):
             release, done = self.release_for(src, h_src)
             if done and not holding:
-                self.say(f"The {src.name} is already where the task wants it; the task should be complete. I move the "
-                         "gripper straight up, away from it.")
-                return (gp + [0, 0, 0.08], g.longitudinal, g.binormal, 0,
-                        "the task is done once the gripper is clear.")
+                off = float(np.linalg.norm(src.center[:2] - release.xy))
+                if not (self.turn.claimed_done or hint_kind(self.turn.hint) in ("misplaced", "off_xy")):
+                    self.say(f"The {src.name} {DONE_CLAIM} ({off * 100:.1f} cm from the centre of {release.what}); "
+                             "the task should be complete. I move the gripper straight up, away from it.")
+                    return (gp + [0, 0, 0.08], g.longitudinal, g.binormal, 0,
+                            "the task is done once the gripper is clear.")
+                # Asked again after saying so, or told it is misplaced: the task disagrees, so it is not placed
+                # well enough. Picking it up again and placing it more precisely is the way on.
+                why = ("I said the task was complete and it is not" if self.turn.claimed_done
+                       else "the hint says it is not where it should be")
+                self.say(f"The {src.name} lies {off * 100:.1f} cm from the centre of {release.what}, and {why}: I "
+                         f"pick the {src.name} up again and {REPLACE_CLAIM}.")
             if holding:
                 return self.carry(src, h_src, release)
         elif holding:
@@ -389,10 +404,20 @@ class _Solver:
         below = min(below, h_src)
         place_z = rel.top + below + PLACE_CLEARANCE
         carry_z = max(rel.top, 0.05) + below + TRANSPORT_CLEARANCE
-        dxy = float(np.linalg.norm(gp[:2] - rel.xy))
+        goal_xy = rel.xy
+        dxy = float(np.linalg.norm(gp[:2] - goal_xy))
         # Once lowered over the target, the gripper and the held part hide the target from the camera and its centre
         # estimate drifts: trust the position already reached rather than lifting again.
         align = ALIGN_XY if gp[2] >= carry_z - 0.02 else 2 * ALIGN_XY
+        held_off = gp[:2] - src.center[:2]
+        if self.turn.replacing and float(np.linalg.norm(held_off)) > 0.005:
+            # Placing again a part that came to rest too far from the centre: the part itself, not the fingers, must
+            # come over the centre, within half the usual tolerance; the fingers hold it off their own centre.
+            goal_xy = rel.xy + held_off
+            align, dxy = 0.5 * ALIGN_XY, float(np.linalg.norm(gp[:2] - goal_xy))
+            self.say(f"The fingers hold the {src.name} {np.linalg.norm(held_off) * 100:.1f} cm off its centre, so "
+                     f"the gripper goes to [{goal_xy[0]:.3f}, {goal_xy[1]:.3f}] to bring the {src.name}'s centre over "
+                     f"[{rel.xy[0]:.3f}, {rel.xy[1]:.3f}].")
         self.say(self.voice.phrase("held", part=src.name, below=below, where=rel.what, top=rel.top))
         if dxy > align and gp[2] < carry_z - 0.02:
             self.say(f"Current step 4: lift the {src.name} to z = {carry_z:.3f} ({TRANSPORT_CLEARANCE:.2f} m of "
@@ -401,10 +426,10 @@ class _Solver:
                 f"if the {src.name} comes up with the gripper, move it above {rel.what}; "
                 f"if it slipped, retry the grasp.")
         if dxy > align:
-            self.say(f"Current step 5: move above {rel.what}, at [{rel.xy[0]:.3f}, {rel.xy[1]:.3f}] and z = "
+            self.say(f"Current step 5: move above {rel.what}, at [{goal_xy[0]:.3f}, {goal_xy[1]:.3f}] and z = "
                      f"{carry_z:.3f}, keeping the rotation (the grasped {src.name} rotates with the gripper) and the "
                      "gripper closed.")
-            return np.array([rel.xy[0], rel.xy[1], carry_z]), g.longitudinal, g.binormal, 1, (
+            return np.array([goal_xy[0], goal_xy[1], carry_z]), g.longitudinal, g.binormal, 1, (
                 f"if the {src.name} is right above {rel.what}, lower it to z = {place_z:.3f}.")
         if gp[2] > place_z + 0.012:
             self.say(f"Current step 6: the {src.name} is above {rel.what}. I lower it straight down until its bottom "

@@ -158,3 +158,27 @@ def test_the_phrasing_is_one_per_episode_and_varies_across_episodes():
     firsts = {texts[s].split("\n")[1] for s in texts}
     assert len(firsts) >= 2  # episodes differ in their phrasing
     assert all(np.allclose(parse_action(texts[s]).position[:2], [0.1 + 0.001 * s, -0.1]) for s in texts)
+
+
+def test_asked_again_after_saying_done_it_places_the_part_again_with_the_part_over_the_centre():
+    from rmdata.collect.teachers.oracle import DONE_CLAIM
+
+    stack = "stack the green cube on top of the blue cube"
+    blue = box("blue cube", [-0.086, 0.814, 0.02], [0.04, 0.04, 0.04])
+    green = box("green cube", [-0.066, 0.824, 0.06], [0.04, 0.04, 0.04])  # on the blue one, 2.2 cm off its centre
+    above = scene([green, blue], gripper=(-0.086, 0.826, 0.15))
+    first = Message("user", first_prompt(above, stack))
+    said = ScriptedTeacher().respond(Conversation((first,)))
+    assert DONE_CLAIM in said and parse_action(said).position[2] > 0.2  # it believes the task done and backs off
+    again = (first, Message("assistant", said), Message("user", round_prompt(above)))
+    text = ScriptedTeacher().respond(Conversation(again))
+    a = parse_action(text)
+    assert DONE_CLAIM not in text and "pick the green cube up again" in text
+    assert np.allclose(a.position[:2], green.center[:2], atol=2e-3) and a.gripper == 0  # back over the green cube
+    # Later, carrying it held 2 cm off the fingers' centre: the gripper aims so that the cube's centre comes over
+    # the blue cube's, not the fingers'.
+    held = box("green cube", [-0.066, 0.824, 0.14], [0.04, 0.04, 0.04])
+    carrying = scene([held, blue], gripper=(-0.086, 0.826, 0.16), closed=True)
+    msgs = again + (Message("assistant", text), Message("user", round_prompt(carrying)))
+    b = parse_action(ScriptedTeacher().respond(Conversation(msgs)))
+    assert np.allclose(b.position[:2], blue.center[:2] + [-0.02, 0.002], atol=2e-3) and b.gripper == 1
