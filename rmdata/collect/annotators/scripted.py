@@ -23,6 +23,17 @@ MISREAD = 0.015  # m: a stated centre or height this far from the table's is a m
 MISREAD_AXIS_DEG = 30.0
 
 
+def _knocked_deg(before: dict, after: dict) -> float:
+    """How far a part was tipped: for an elongated part the change of its long axis' elevation, for a box-like one
+    how far it is from resting on one of its faces."""
+    size = np.asarray(after.get("size", [1.0, 1.0, 1.0]), float)
+    if "longitudinal" in before and "longitudinal" in after and float(size.max()) >= 1.3 * float(size.min()):
+        def rise(d):
+            return float(np.degrees(np.arcsin(min(1.0, abs(float(np.asarray(d["longitudinal"], float)[2]))))))
+        return abs(rise(after) - rise(before))
+    return _tilt_deg(after["quat_wxyz"])
+
+
 def _tilt_deg(q_wxyz) -> float:
     """How far a box-like part is from resting on one of its faces (0 = upright)."""
     from rmdata.axes import quat_wxyz_to_matrix
@@ -180,8 +191,9 @@ class ScriptedAnnotator:
             return f"The {name} slipped out of the gripper. Open it, move over the {name} and grasp it again."
         if before and after:
             moved = float(np.linalg.norm(np.subtract(after["position"], before["position"])))
-            # A ball rolls: only box-like parts can be knocked over.
-            tilted = not after.get("round", False) and _tilt_deg(after["quat_wxyz"]) > 20.0
+            # A ball rolls: only box-like parts can be knocked over. A lying carrot or can rolls about its long axis
+            # without being knocked over: for an elongated part only its long axis' rise or fall counts.
+            tilted = not after.get("round", False) and _knocked_deg(before, after) > 20.0
             if not grasped and tilted:
                 return f"The {name} was knocked over because the gripper is too low."
             if not grasped and moved > 0.015 and a.gripper == 0:

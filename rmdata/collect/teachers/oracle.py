@@ -350,7 +350,9 @@ class _Solver:
             # whose gripper orientation is fixed). Asking again would never end; grasp with the orientation it has.
             kept, kept_why = True, (f"the last move asked for the binormal {vec_text(last.binormal)} and the gripper "
                                     f"kept {vec_text(g.binormal)}, so its orientation is fixed here; I grasp with it")
-        if dxy <= ALIGN_XY and (abs(gp[2] - grasp_z) < 0.012 or (self.misjudge_height and kept)):
+        # Told it is off in x or y, it centres within half the usual tolerance: "I aim at that" is then what it does.
+        align = 0.5 * ALIGN_XY if hint_kind(self.turn.hint) == "off_xy" else ALIGN_XY
+        if dxy <= align and (abs(gp[2] - grasp_z) < 0.012 or (self.misjudge_height and kept)):
             if not kept:  # turning while closing would be two steps in one: turn first, in place
                 self.say(f"Current step 3: the gripper is around the {src.name} at grasp height, but its binormal "
                          f"{vec_text(g.binormal)} is {angle:.0f} degrees off the grasp axis {vec_text(b)}. Before "
@@ -361,7 +363,7 @@ class _Solver:
                      f"{kept_why}.")
             return gp, g.longitudinal, g.binormal, 1, (
                 f"if the {src.name} is held, lift it; if the grasp missed, open the gripper and approach again.")
-        if dxy <= ALIGN_XY and gp[2] > grasp_z:
+        if dxy <= align and gp[2] > grasp_z:
             turn = (f"keeping the orientation ({kept_why})" if kept else
                     f"turning the binormal from {vec_text(g.binormal)} to {vec_text(b)} ({angle:.0f} degrees off)")
             # Said only when the image shows it: the gripper then hides part of the part, and the table's centre

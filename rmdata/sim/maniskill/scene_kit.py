@@ -203,7 +203,9 @@ class RmTableEnv(BaseEnv):
                                      half_length=0.002, density=density)
         b.set_initial_pose(sapien.Pose(p=[0, 0, 1.0 + 0.3 * len(self.scene.actors)]))  # apart until placed
         actor = b.build(name=name)
-        if kind == "ellipsoid":
+        if kind in ("ellipsoid", "capsule"):
+            # A capsule lying down rolls as freely (a released carrot rolled 6 cm across the plate and off it): a
+            # real carrot is no perfect cylinder, and damping lets it settle where it was put.
             actor.set_angular_damping(ROUND_DAMPING)
         return actor
 
