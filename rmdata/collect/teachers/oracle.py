@@ -363,6 +363,14 @@ class _Solver:
                      f"{kept_why}.")
             return gp, g.longitudinal, g.binormal, 1, (
                 f"if the {src.name} is held, lift it; if the grasp missed, open the gripper and approach again.")
+        if dxy <= align and gp[2] > grasp_z and not kept and gp[2] < top + 0.04:
+            # Low beside the part with the fingers to turn: turning here would sweep them through it.
+            self.say(f"Current step 2: the gripper is above the {src.name} but low (z = {gp[2]:.3f}), and its "
+                     f"binormal {vec_text(g.binormal)} is {angle:.0f} degrees off the grasp axis {vec_text(b)}: "
+                     f"turning the fingers this close would sweep them through the {src.name}. I first move "
+                     f"straight up to z = {pre_z:.3f}, keeping the orientation.")
+            return (np.array([gp[0], gp[1], pre_z]), g.longitudinal, g.binormal, 0,
+                    "then turn the fingers and lower them onto the part.")
         if dxy <= align and gp[2] > grasp_z:
             turn = (f"keeping the orientation ({kept_why})" if kept else
                     f"turning the binormal from {vec_text(g.binormal)} to {vec_text(b)} ({angle:.0f} degrees off)")

@@ -31,6 +31,7 @@ X_TO_Z = (np.sqrt(0.5), 0.0, -np.sqrt(0.5), 0.0)
 STATIC_SPEED = 0.02  # m/s: a part slower than this is resting
 HANDLE_FRICTION = 2.0  # as the Panda's finger pads
 ROUND_DAMPING = 2.0  # angular damping of round objects (1/s)
+LYING_DAMPING = 10.0  # angular damping of a lying capsule (1/s): it settles within a few tenths of a second
 # The table tasks' camera: in front of the table, left of the robot's reach, looking back and down at the objects.
 # Measured over the scripted solves (6 seeds x 5 tasks, every round, arm starting at ManiSkill's rest pose): the arm
 # hid a part (< 20 visible points) in 3% of the rounds, against 26% for a view over the robot's left shoulder and 83%
@@ -203,10 +204,12 @@ class RmTableEnv(BaseEnv):
                                      half_length=0.002, density=density)
         b.set_initial_pose(sapien.Pose(p=[0, 0, 1.0 + 0.3 * len(self.scene.actors)]))  # apart until placed
         actor = b.build(name=name)
-        if kind in ("ellipsoid", "capsule"):
-            # A capsule lying down rolls as freely (a released carrot rolled 6 cm across the plate and off it): a
-            # real carrot is no perfect cylinder, and damping lets it settle where it was put.
+        if kind == "ellipsoid":
             actor.set_angular_damping(ROUND_DAMPING)
+        elif kind == "capsule":
+            # A capsule lying down rolls as freely (a released carrot rolled 6 cm across the plate and off it, a
+            # nudged one 5 cm over three rounds): a real carrot is no perfect cylinder and hardly rolls at all.
+            actor.set_angular_damping(LYING_DAMPING)
         return actor
 
     def _grasped(self, obj) -> bool:
