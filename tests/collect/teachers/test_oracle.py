@@ -182,3 +182,14 @@ def test_asked_again_after_saying_done_it_places_the_part_again_with_the_part_ov
     msgs = again + (Message("assistant", text), Message("user", round_prompt(carrying)))
     b = parse_action(ScriptedTeacher().respond(Conversation(msgs)))
     assert np.allclose(b.position[:2], blue.center[:2] + [-0.02, 0.002], atol=2e-3) and b.gripper == 1
+
+
+def test_low_over_the_part_with_the_fingers_to_turn_it_rises_before_turning():
+    carrot = box("carrot", [0.1, -0.1, 0.014], [0.11, 0.028, 0.028])  # along x: the fingers must open along y
+    plate = box("plate", [0.05, 0.15, 0.008], [0.19, 0.19, 0.015])
+    low = scene([carrot, plate], gripper=(0.1, -0.1, 0.04), binormal=(1.0, 0.0, 0.0))  # fingers along the carrot
+    a = ask("put the carrot on the plate", low)
+    assert a.position[2] > 0.1 and np.allclose(a.binormal, [1, 0, 0], atol=1e-3) and a.gripper == 0
+    high = scene([carrot, plate], gripper=(0.1, -0.1, 0.108), binormal=(1.0, 0.0, 0.0))
+    b = ask("put the carrot on the plate", high)  # from up there it turns while it lowers
+    assert b.position[2] < 0.03 and abs(b.binormal @ carrot.longitudinal) < 1e-2
