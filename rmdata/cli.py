@@ -136,11 +136,12 @@ def _info(args: argparse.Namespace) -> int:
 def _audit(args: argparse.Namespace) -> int:
     from rmdata.format.audit import AuditConfig, run_audit
 
-    path = _dataset_dir("audit", args.path)
-    if path is None:
+    paths = [_dataset_dir("audit", p) for p in args.path]
+    if any(p is None for p in paths):
         return EXIT_USAGE
-    cfg = AuditConfig(path=path, include_failed=args.include_failed, json=args.json, progress=not args.no_progress)
-    report = run_audit(cfg)
+    cfg = AuditConfig(path=paths[0], also=tuple(paths[1:]), include_failed=args.include_failed, json=args.json,
+                      progress=not args.no_progress)
+    report = run_audit(cfg)  # a folder without episodes is a ConfigError: exit 2 with its message
     if cfg.json:
         print(report.to_json())
     else:
@@ -270,7 +271,7 @@ def build_parser() -> argparse.ArgumentParser:
     a = sub.add_parser("audit", help="data-quality report: format, target lines, geometry rules, hints, diversity; "
                                      "exit 0 all pass, 1 a warning, 2 not a dataset folder",
                        formatter_class=argparse.RawDescriptionHelpFormatter, description=AUDIT_HELP)
-    a.add_argument("path", help="a dataset folder")
+    a.add_argument("path", nargs="+", help="one or more dataset folders, audited together")
     a.add_argument("--include-failed", action="store_true", help="also audit the episodes under failed/")
     a.add_argument("--json", action="store_true", help="print the report as JSON (stable keys) instead of tables")
     a.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -68,6 +68,7 @@ class AuditConfig:
     """What to audit and the thresholds of the checks (see the module docstring for what each check means)."""
 
     path: Path
+    also: tuple[Path, ...] = ()  # more dataset folders audited together with ``path`` (one task each, say)
     include_failed: bool = False  # also audit the episodes under failed/
     json: bool = False  # the CLI prints JSON instead of tables (and shows no progress bar)
     progress: bool = False  # a progress bar on stderr, for more than PROGRESS_MIN_FILES files and a terminal
@@ -550,21 +551,30 @@ def _template_row(t: _Tally) -> CheckRow:
 
 # ------------------------------------------------------------------------------------------------ entry points
 def run_audit(cfg: AuditConfig) -> AuditReport:
-    """Read every episode of ``cfg.path`` (and ``failed/`` with ``include_failed``) and run the checks.
+    """Read every episode of ``cfg.path`` and ``cfg.also`` (and their ``failed/`` with ``include_failed``) and run
+    the checks.
 
-    Raises ConfigError (exit code 2) when the path is not a folder. Files that do not load are listed in
-    ``unreadable`` and fail the ``files`` row; they never stop the audit.
+    Raises ConfigError (exit code 2) when a path is not a folder or holds no episodes. Files that do not load are
+    listed in ``unreadable`` and fail the ``files`` row; they never stop the audit.
     """
-    path = Path(cfg.path)
-    if not path.is_dir():
-        what = "does not exist" if not path.exists() else "is a file, not a dataset folder"
-        raise ConfigError(f"{path} {what}")
-    files = _files(path, cfg.include_failed)
+    folders = [Path(cfg.path), *map(Path, cfg.also)]
+    named: dict[Path, str] = {}  # file -> its name in the report (with its folder's when there are several)
+    for path in folders:
+        if not path.is_dir():
+            what = "does not exist" if not path.exists() else "is a file, not a dataset folder"
+            raise ConfigError(f"{path} {what}")
+        found = _files(path, cfg.include_failed)
+        if not found:
+            raise ConfigError(f"{path} holds no episodes: a dataset folder holds its episodes' .mcap files (of its "
+                              "subfolders only failed/ is read, with --include-failed)")
+        for f in found:
+            named[f] = str(f.relative_to(path)) if len(folders) == 1 else f"{path.name}/{f.relative_to(path)}"
+    files = list(named)
     tally = _Tally(cfg)
     unreadable: list[FileProblem] = []
     with _progress(cfg, len(files)) as advance:
         for f, ep, problem in _load_each(files):
-            name = str(f.relative_to(path))
+            name = named[f]
             if ep is None:
                 unreadable.append(FileProblem(name, problem or "unreadable"))
             else:
@@ -572,8 +582,8 @@ def run_audit(cfg: AuditConfig) -> AuditReport:
             advance()
     tasks = tuple(TaskRow(task, c["episodes"], c["rounds"], c["successes"], c["successes"] / c["episodes"],
                           c["mistakes"]) for task, c in sorted(tally.tasks.items()))
-    return AuditReport(str(path), cfg.include_failed, len(files), tally.n["episodes"], tally.n["rounds"],
-                       tuple(unreadable), tuple(_rows(tally, len(files), unreadable)), tasks)
+    return AuditReport(", ".join(map(str, folders)), cfg.include_failed, len(files), tally.n["episodes"],
+                       tally.n["rounds"], tuple(unreadable), tuple(_rows(tally, len(files), unreadable)), tasks)
 
 
 @contextmanager

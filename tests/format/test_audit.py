@@ -338,3 +338,16 @@ def test_validate_strict_fails_on_a_format_violation_and_plain_validate_does_not
         [("ep_000002.mcap", 2, 2, "no <think> block")]
     clean = dataset(tmp_path, clean_episode(), name="clean")
     assert run("validate", "--strict", str(clean)).returncode == 0
+
+
+def test_several_folders_are_audited_together_and_an_empty_one_is_refused(tmp_path):
+    a = dataset(tmp_path, clean_episode(), name="a")
+    b = dataset(tmp_path, _below_table(clean_episode()), name="b")
+    report = run_audit(AuditConfig(path=a, also=(b,)))
+    assert report.episodes == 2 and warned(report) == {"below_table"}
+    assert report.check("below_table").examples[0].startswith("b/ep_000001.mcap")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    p = run("audit", str(a), str(empty))
+    assert p.returncode == 2 and "holds no episodes" in p.stderr and "Traceback" not in p.stderr
+    assert run("audit", str(a), str(b)).returncode == 1

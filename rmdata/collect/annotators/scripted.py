@@ -153,9 +153,13 @@ class ScriptedAnnotator:
             return "Close the gripper only when the fingers are around the drawer handle; move onto the handle first."
         if opening and a.gripper == 1 and ctx.scene.gripper.closed and gripper_moved > 0.05 and handle_moved < 0.02:
             return "The gripper slipped off the handle. Open it and grasp the handle again before pulling."
-        if (not opening and a.gripper == 1 and ctx.scene.gripper.closed
+        cabinet = ctx.state_after.get("cabinet", {}).get("position")
+        if (not opening and a.gripper == 1 and ctx.scene.gripper.closed and cabinet is not None
                 and gripper_moved > 0.05 and handle_moved < 0.005):
-            if np.linalg.norm((grip_after - handle_after)[1:]) > 0.03:
+            # A push that missed went past the drawer's face (nearer the cabinet's centre than the handle is)
+            # without moving it; a move to the point in front of the drawer is no push at all.
+            cab = np.asarray(cabinet)[:2]
+            if np.linalg.norm(grip_after[:2] - cab) < np.linalg.norm(handle_after[:2] - cab):
                 return "The push missed the drawer. Line the gripper up with the handle before pushing."
         if ctx.outcome.status == "unreachable":
             return "The gripper could not reach that pose. Approach the handle from the front of the cabinet."
@@ -182,7 +186,9 @@ class ScriptedAnnotator:
         after = ctx.state_after.get(name, {}) if name else {}
         flags = ctx.state_after.get("flags", {})
         grasped = any(v for k, v in flags.items() if "grasp" in k)
-        was_grasped = any(v for k, v in ctx.state_before.get("flags", {}).items() if "grasp" in k)
+        # Only a closed gripper can have held it (a contact flag can linger from before a reset).
+        was_grasped = ctx.scene.gripper.closed and any(
+            v for k, v in ctx.state_before.get("flags", {}).items() if "grasp" in k)
         if was_grasped and not grasped and a.gripper == 0 and name:
             # Released, and the task is not done (success returned above): it missed the target.
             return (f"The {name} was released in the wrong place. Pick it up again and hold it right above the "

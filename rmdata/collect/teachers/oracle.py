@@ -59,6 +59,7 @@ NOISE_KINDS = noise.NOISE_KINDS
 UNREACHABLE_FEEDBACK = "The last move did not reach its target"  # how the loop's feedback line starts
 
 DONE_CLAIM = "is already where the task wants it"  # how an answer says the part needs no more moving
+GRASP_ALIGN_XY = 0.015  # m: the gripper counts as over a part to grasp within this (the annotator says 2 cm is off)
 REPLACE_CLAIM = "place it closer to the centre"  # how an answer sets out to place a misplaced part again
 _TASK_RE = re.compile(r"The task:\s*(.+?)\.?\s*$", re.M)
 
@@ -103,6 +104,7 @@ class ScriptedTeacher:
         turn = Turn(hint=users[-1].hint, last_action=_last_action(conversation),
                     claimed_done=bool(answers) and DONE_CLAIM in answers[-1],
                     replacing=any(REPLACE_CLAIM in a for a in answers),
+                    told_off=any(hint_kind(m.hint) == "off_xy" for m in users),
                     unreachable=tuple(_unreachable_actions(conversation)), first=len(users) == 1)
         # The phrasing follows from the episode's first prompt (its scene, so its seed) and nothing else: an episode
         # speaks alike in every turn, on a resume, and through a server that knows no episode seeds.
@@ -137,6 +139,7 @@ class Turn:
     first: bool = True  # the conversation's first answer: the plan is set out in full
     claimed_done: bool = False  # the last answer said the part already lay where the task wants it
     replacing: bool = False  # an earlier answer set out to pick the part up again and place it more precisely
+    told_off: bool = False  # a hint of this episode said the gripper was off in x or y
 
 
 def _last_action(conversation: Conversation) -> GoalPose | None:
@@ -350,8 +353,9 @@ class _Solver:
             # whose gripper orientation is fixed). Asking again would never end; grasp with the orientation it has.
             kept, kept_why = True, (f"the last move asked for the binormal {vec_text(last.binormal)} and the gripper "
                                     f"kept {vec_text(g.binormal)}, so its orientation is fixed here; I grasp with it")
-        # Told it is off in x or y, it centres within half the usual tolerance: "I aim at that" is then what it does.
-        align = 0.5 * ALIGN_XY if hint_kind(self.turn.hint) == "off_xy" else ALIGN_XY
+        # Once told it is off in x or y, it centres within half the usual tolerance for the rest of the episode:
+        # "I aim at that" is then what it does, and the next round does not undo it.
+        align = 0.5 * ALIGN_XY if self.turn.told_off else GRASP_ALIGN_XY
         if dxy <= align and (abs(gp[2] - grasp_z) < 0.012 or (self.misjudge_height and kept)):
             if not kept:  # turning while closing would be two steps in one: turn first, in place
                 self.say(f"Current step 3: the gripper is around the {src.name} at grasp height, but its binormal "

@@ -104,7 +104,9 @@ def _builtin(spec_name: str):
 
         check_choice(view, ("default",), "view", spec_name)
         check_choice(variant, ("builtin",), "variant", spec_name)
-        return ManiSkillSim(BUILTIN_SPECS[spec_name](), **options)
+        # A fresh scene per reset, as for the suite's tasks: PickCube's grasp flag read "grasped" right after a reset
+        # that followed an episode ending with the cube in the fingers (PhysX's contacts outlive a state reset).
+        return ManiSkillSim(BUILTIN_SPECS[spec_name](), **{"fresh_physics": True, **options})
 
     return make
 
