@@ -181,6 +181,60 @@ def _print_audit(report: AuditReport) -> None:
     console.print(Text.assemble("verdict: ", (report.verdict, styles[report.verdict])))
 
 
+EXPORT_HELP = """\
+Export a dataset folder's episodes (read back through the store, validated on read) for other tools:
+
+  lerobot       a LeRobot v3 dataset (LeRobot's own writer): one frame per round, observation.state and action
+                (10-d: position, longitudinal, binormal, gripper), the round's texts as string columns, episode
+                metadata in meta/rmdata_episodes.jsonl. Incremental: a rerun adds only new episodes.
+                  LeRobotDataset("rmdata/episodes", root=OUT)
+  rosbag2       ROS 2 bags (MCAP storage, zstd; Humble types), one per episode
+  rosbag1       ROS 1 bags (LZ4; Noetic types), one per episode
+                  rosbags.highlevel.AnyReader([bag]) reads either
+  trl           a Hugging Face dataset (messages + images) for TRL's SFTTrainer (assistant_only_loss)
+                  datasets.load_from_disk(OUT / "dataset")
+  llamafactory  sharegpt JSON + the dataset_info.json entry LLaMA-Factory reads
+  qwen-vl       the JSON of Qwen2.5-VL's fine-tuning scripts (image list + conversations)
+
+The SFT targets export the folded dialogues (hints inside <think>), the images as files beside them. Every export
+gets a dataset card (README.md) computed from the episodes it took."""
+
+
+def _export(args: argparse.Namespace) -> int:
+    from rmdata.format.export import ExportSelection
+    from rmdata.format.exporters import ExportRequest, run_export
+
+    path = _dataset_dir("export", args.path)
+    if path is None:
+        return EXIT_USAGE
+    sel = ExportSelection(source=path, tasks=tuple(t.strip() for t in (args.tasks or "").split(",")),
+                          success_only=not args.all)
+    req = ExportRequest(target=args.to, selection=sel, out=Path(args.out), image_mode=args.image_mode,
+                        repo_id=args.repo_id, samples=args.samples, max_images=args.max_images,
+                        mask_mistakes=args.mask_mistakes, overwrite=args.overwrite,
+                        progress=not args.no_progress and sys.stderr.isatty())
+    summary = run_export(req)
+    print(summary.line())
+    for key, value in summary.extra.items():
+        if isinstance(value, str) and "\n" in value:
+            print(f"{key}:\n{value}")
+        else:
+            print(f"{key}: {value}")
+    return EXIT_OK
+
+
+def _card(args: argparse.Namespace) -> int:
+    from rmdata.format.card import card_json, card_stats, render_card
+    from rmdata.format.store import iter_episodes
+
+    path = _dataset_dir("card", args.path)
+    if path is None:
+        return EXIT_USAGE
+    stats = card_stats(iter_episodes(path))
+    print(card_json(stats) if args.json else render_card(stats, "mcap", path=str(path)))
+    return EXIT_OK
+
+
 def _tasks(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
@@ -276,6 +330,32 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--json", action="store_true", help="print the report as JSON (stable keys) instead of tables")
     a.add_argument("--no-progress", action="store_true", help="no progress bar")
     a.set_defaults(func=_audit)
+
+    e = sub.add_parser("export", help="export episodes to LeRobot v3, ROS 2/ROS 1 bags or SFT datasets",
+                       formatter_class=argparse.RawDescriptionHelpFormatter, description=EXPORT_HELP)
+    e.add_argument("path", help="the dataset folder to export")
+    e.add_argument("--to", required=True, choices=("lerobot", "rosbag2", "rosbag1", "trl", "llamafactory", "qwen-vl"),
+                   help="export target (see above)")
+    e.add_argument("--out", required=True, help="output folder")
+    e.add_argument("--tasks", default="", help="comma-separated tasks to export (default: all)")
+    e.add_argument("--all", action="store_true", help="also failed episodes (default: successful ones only)")
+    e.add_argument("--image-mode", choices=("video", "images"), default="video",
+                   help="lerobot: camera frames as video (default) or PNG images")
+    e.add_argument("--repo-id", default="rmdata/episodes", help="lerobot: the dataset's repo id (default %(default)s)")
+    e.add_argument("--samples", choices=("dialogue", "round"), default="dialogue",
+                   help="sft: one sample per episode (loss on every answer) or per round (the history up to it, "
+                        "loss on its answer)")
+    e.add_argument("--max-images", type=int, default=None, help="sft: keep the last K images of a sample's history")
+    e.add_argument("--mask-mistakes", action="store_true",
+                   help="sft: answers with a recorded teacher mistake stay in the context but carry no loss")
+    e.add_argument("--overwrite", action="store_true", help="sft and bags: replace an existing export")
+    e.add_argument("--no-progress", action="store_true", help="no progress bar")
+    e.set_defaults(func=_export)
+
+    cd = sub.add_parser("card", help="print the dataset card (README.md with the hub's YAML header) of a folder")
+    cd.add_argument("path", help="a dataset folder")
+    cd.add_argument("--json", action="store_true", help="print the card's numbers as JSON")
+    cd.set_defaults(func=_card)
 
     i = sub.add_parser("info", help="counts, success, rounds and tasks of a dataset folder")
     i.add_argument("path", help="a dataset folder")
