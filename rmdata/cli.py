@@ -6,6 +6,7 @@ Heavy imports (torch, sapien, mcap) happen inside the subcommands, so `rmdata --
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -380,6 +381,11 @@ def main(argv: list[str] | None = None) -> int:
     except RmdataError as e:
         print(f"rmdata {args.command}: error: {e}", file=sys.stderr)
         return e.exit_code
+    except BrokenPipeError:
+        # Whoever read our output stopped reading (`| head`): nothing of ours failed, and every episode is on
+        # disk. Point stdout at /dev/null so that the interpreter's final flush does not raise again.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
     except KeyboardInterrupt:
         print(f"rmdata {args.command}: interrupted; every finished episode is on disk", file=sys.stderr)
         return 130

@@ -118,6 +118,7 @@ HINT_KINDS: tuple[tuple[str, re.Pattern[str]], ...] = (
     ("slipped", re.compile(r"\bslipped\b|\bmissed\b", re.I)),
     ("misplaced", re.compile(r"\bwrong place\b|\bwrong way\b", re.I)),
     ("praise", re.compile(r"\bdoing good\b|\bcontinue\b|\bgood move\b|\bwell done\b", re.I)),
+    ("confirm", re.compile(r"\bthat fixed it\b", re.I)),  # says what is right now: not generic
 )
 GENERIC_KINDS = frozenset({"praise"})
 # Which hint kind names each of the scripted oracle's mistake kinds.

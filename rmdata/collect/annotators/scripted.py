@@ -2,8 +2,8 @@
 (as a person does: "you read the cube's y as 0.010, the table says -0.025"), watches the outcome (it may use
 simulator state, as a person watching the scene would) and writes short hints like the paper's ("Move over the
 cube first", "The cube was knocked over because the gripper is too low"), naming the actual problem with its
-numbers. Praise ("That fixed it. We are doing good, continue.") only answers a correction: the move after a hint
-that named a problem did what was asked.
+numbers. A confirmation ("That fixed it: the gripper is right over the carrot now.") only answers a correction:
+the move after a hint that named a problem, once the problem is gone.
 
 Every hint is of one of ``rmdata.reasoning.HINT_KINDS``, so that the oracle and the audit read it as meant.
 """
@@ -17,8 +17,9 @@ import numpy as np
 from rmdata.axes import direction_angle_deg
 from rmdata.collect.annotators.base import RoundContext
 from rmdata.instruction import plan_from_instruction
-from rmdata.reasoning import stated_parts
+from rmdata.reasoning import hint_kind, stated_parts
 
+GENERIC_SHARE = 0.2  # of the confirmations, the share said as the paper's generic "We are doing good, continue."
 MISREAD = 0.015  # m: a stated centre or height this far from the table's is a misreading worth a hint
 MISREAD_AXIS_DEG = 30.0
 
@@ -50,27 +51,52 @@ class ScriptedAnnotator:
     def __init__(self, seed: int = 0, encourage: float = 0.35):
         self.seed = seed
         self._rng = random.Random(seed)
-        self.encourage = encourage  # probability of praise when a named problem was fixed
+        self.encourage = encourage  # probability of a confirmation when a named problem was fixed
         self._problem_named = False
+        self._named_kind: str | None = None
 
     def begin_episode(self, episode_seed: int) -> None:
         self._rng = random.Random(f"annotator-{self.seed}-{episode_seed}")
-        self._problem_named = False
+        self._problem_named, self._named_kind = False, None
 
     def identity(self) -> dict:
         return {"name": "scripted", "encourage": self.encourage}
 
     def hint(self, ctx: RoundContext) -> str | None:
         h = self._hint(ctx)
-        # Praise says something only as the answer to a correction: the move after a hint that named a problem
-        # did what was asked. Praise for its own sake, round after round, would teach nothing.
+        # A confirmation answers a correction only: the move after a hint that named a problem, once the simulator
+        # shows the problem gone, says what is right now ("the gripper is right over the carrot now"). Praise for
+        # its own sake, round after round, would teach nothing; the paper's "We are doing good, continue." is kept
+        # for a few of those confirmations.
         if h is None and self._problem_named and ctx.outcome is not None and ctx.outcome.status == "reached":
-            self._problem_named = False
-            if self._rng.random() < self.encourage:
-                return "That fixed it. We are doing good, continue."
+            fixed = self._fixed(ctx)
+            if fixed is not None:
+                self._problem_named = False
+                if self._rng.random() < self.encourage:
+                    return (f"That fixed it: {fixed}." if self._rng.random() >= GENERIC_SHARE
+                            else "That fixed it. We are doing good, continue.")
         elif h is not None:
-            self._problem_named = True
+            self._problem_named, self._named_kind = True, hint_kind(h)
         return h
+
+    def _fixed(self, ctx: RoundContext) -> str | None:
+        """What is right now about the problem last named, when the simulator shows it gone (None: not yet)."""
+        g = ctx.state_after.get("gripper", {})
+        part = ctx.state_after.get(ctx.main_part or "", {})
+        if not g or not part:
+            return None
+        gp, pp = np.asarray(g["position"], float), np.asarray(part["position"], float)
+        kind, name = self._named_kind, ctx.main_part
+        if kind == "off_xy":
+            return f"the gripper is right over the {name} now" if np.linalg.norm((gp - pp)[:2]) < 0.015 else None
+        if kind == "wrong_axis" and "longitudinal" in part:
+            across = abs(float(np.asarray(g["binormal"], float) @ np.asarray(part["longitudinal"], float))) < 0.17
+            return f"the fingers now close across the {name}" if across else None
+        if kind == "too_low":
+            return "the gripper stays clear of the table now" if gp[2] > 0.01 else None
+        if kind == "early_close":
+            return "the gripper is open again, ready to go down" if not g.get("closed", True) else None
+        return "that move did what the hint asked"
 
     def _hint(self, ctx: RoundContext) -> str | None:
         if ctx.parse_error or ctx.action is None or ctx.outcome is None or ctx.outcome.success:

@@ -257,6 +257,8 @@ class _Solver:
             src = find_part(self.scene, self.plan.source, ("handle",) + GRASP_PARTS)
         except ValueError:
             src = None
+        if kind == "confirm":
+            return f"{quoted} The correction worked, so I go on with the plan from the step the scene is at."
         if kind == "praise":
             return f"{quoted} The last move did what I meant, so I go on with the plan."
         if src is None:

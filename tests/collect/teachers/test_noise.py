@@ -156,16 +156,27 @@ def test_the_oracle_answers_the_hint_it_was_given(hint, words):
     assert f'The hint says: "{hint}"' in think and words in think
 
 
-def test_praise_only_answers_a_fixed_problem():
+def _with_gripper_after(ctx, xyz):
+    after = {**ctx.state_after, "gripper": {"position": list(xyz), "binormal": [0.0, 1.0, 0.0], "closed": False}}
+    return RoundContext(**{**vars(ctx), "state_after": after})
+
+
+def test_a_confirmation_only_answers_a_fixed_problem_and_says_what_is_right():
     ann = ScriptedAnnotator(encourage=1.0)
     ann.begin_episode(0)
+    ann._rng.random = lambda: 0.5  # always confirm, never the generic form
     sc = scene(CARROT_PARTS)
+    carrot = CARROT_PARTS[0].center
     honest, _ = one_turn(CARROT, sc)
-    assert ann.hint(_ctx(sc, honest, "carrot")) is None  # a good move with nothing before it: no praise
+    over = _with_gripper_after(_ctx(sc, honest, "carrot"), [carrot[0], carrot[1], 0.11])
+    assert ann.hint(over) is None  # a good move with nothing before it: nothing to confirm
     wrong, made = one_turn(CARROT, sc, "off_y")
     assert hint_kind(ann.hint(_ctx(sc, wrong, "carrot"))) == "off_xy"
-    assert hint_kind(ann.hint(_ctx(sc, honest, "carrot"))) == "praise"  # the correction worked
-    assert ann.hint(_ctx(sc, honest, "carrot")) is None  # and once only
+    still_off = _with_gripper_after(_ctx(sc, honest, "carrot"), [carrot[0], carrot[1] + 0.03, 0.11])
+    assert ann.hint(still_off) is None  # the simulator shows it still off: no confirmation yet
+    h = ann.hint(over)
+    assert h == "That fixed it: the gripper is right over the carrot now." and hint_kind(h) == "confirm"
+    assert ann.hint(over) is None  # and once only
 
 
 DRAWER = [part("drawer handle", [0.2, 0.0, 0.25], [0.1, 0.02, 0.02]),
