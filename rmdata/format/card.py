@@ -132,7 +132,7 @@ def render_card(stats: CardStats, target: str = "mcap", *, path: str = ".", repo
               "tags:", "- rmdata", "- reasonmanip", "- manipulation", "- multi-turn", f"- {target}",
               f"size_categories:\n- {size}"]
     if target in ("trl", "lerobot"):
-        files = "dataset/**" if target == "trl" else "data/*/*.parquet"
+        files = "data.parquet" if target == "trl" else "data/*/*.parquet"
         header += ["configs:", "- config_name: default", f"  data_files: \"{files}\""]
     header.append("---")
     rate = 100.0 * stats.successes / stats.episodes if stats.episodes else 0.0

@@ -35,6 +35,7 @@ from mcap.stream_reader import StreamReader
 
 from rmdata.errors import EpisodeFormatError, RmdataError
 from rmdata.format import foxglove_msgs as fm
+from rmdata.format.durable import fsync_path
 from rmdata.format.foxglove_msgs import (
     EPISODE,
     IMAGE_TOPIC,
@@ -189,14 +190,6 @@ def _write_mcap(fileobj: Any, episode: Episode) -> None:
                 registry.pop(ch.id(), None)
 
 
-def _fsync_dir(directory: Path) -> None:
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def _publish(partial: Path, final: Path) -> None:
     """Give ``partial`` the name ``final`` atomically, never replacing an existing file.
 
@@ -260,9 +253,9 @@ def write_episode(directory: Path, episode: Episode, partial: Path | None = None
     except BaseException:
         partial.unlink(missing_ok=True)
         raise
-    _fsync_dir(directory)
+    fsync_path(directory)
     if partial.parent.resolve() != directory.resolve():
-        _fsync_dir(partial.parent)
+        fsync_path(partial.parent)
     return final
 
 
