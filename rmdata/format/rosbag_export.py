@@ -30,7 +30,9 @@ import os
 import re
 import shutil
 import time
+from collections import deque
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -87,6 +89,7 @@ class RosbagExportConfig:
     kind: str
     overwrite: bool = False
     progress: bool = False
+    workers: int = 2  # bags written at once (threads)
 
 
 # ------------------------------------------------------------------------------------------------ typestores
@@ -394,20 +397,35 @@ def export_rosbag(cfg: RosbagExportConfig) -> ExportSummary:
     summary = ExportSummary(target=cfg.kind, out=out, item_name="messages",
                             extra={"compression": _COMPRESSION[cfg.kind]})
     start = time.perf_counter()
-    with _progress(cfg.progress) as bar:
+    # Bags are independent: a few threads write them at once. The serialisation is Python, but zstd/LZ4 and the
+    # fsync that makes a finished bag durable release the GIL, so one bag's waits overlap another's work. Episodes
+    # are read in this thread, in order, at most 2 x workers ahead of the writers.
+    pending: deque[Future] = deque()
+
+    def settle(bar, task) -> None:
+        n = pending.popleft().result()  # re-raises a writer's error here
+        if n is None:
+            summary.skipped += 1
+        else:
+            summary.episodes += 1
+            summary.items += n
+        if bar is not None:
+            rate = summary.items / max(time.perf_counter() - start, 1e-9)
+            bar.update(task, advance=1, rate=f"{rate:.0f} msg/s")
+
+    with _progress(cfg.progress) as bar, ThreadPoolExecutor(max_workers=max(1, cfg.workers)) as pool:
         task = bar.add_task(cfg.kind, total=len(files), rate="") if bar is not None else None
         # One file at a time through iter_selected, so that the bar moves over episodes the filters drop too.
         for path in files:
-            for src in iter_selected(cfg.selection, [path]):
-                n = _export_one(cfg, src)
-                if n is None:
-                    summary.skipped += 1
-                else:
-                    summary.episodes += 1
-                    summary.items += n
-            if bar is not None:
-                rate = summary.items / max(time.perf_counter() - start, 1e-9)
-                bar.update(task, advance=1, rate=f"{rate:.0f} msg/s")
+            srcs = list(iter_selected(cfg.selection, [path]))
+            if not srcs and bar is not None:
+                bar.update(task, advance=1)
+            for src in srcs:
+                pending.append(pool.submit(_export_one, cfg, src))
+                if len(pending) > 2 * max(1, cfg.workers):
+                    settle(bar, task)
+        while pending:
+            settle(bar, task)
     summary.seconds = time.perf_counter() - start
     return summary
 
