@@ -1,0 +1,516 @@
+"""LeRobot v3 export: one LeRobot frame per dialogue round, written through LeRobot 0.6.1's own ``LeRobotDataset``.
+
+Each round becomes one frame (timestamp = round index / ``fps``) with these features:
+
+- ``observation.images.<camera>``: the round's decoded RGB image, as a ``video`` (AV1 mp4, LeRobot's default encoder,
+  encoded while the frames come in: ``streaming_encoding``) or as an ``image`` (PNG frames inside the parquet);
+- ``observation.state`` float32 (10,): the round's gripper pose: position, longitudinal axis, binormal axis, and 1.0 if
+  the gripper is closed else 0.0 (names ``POSE_NAMES``: x, y, z, lx, ly, lz, bx, by, bz, gripper);
+- ``action`` float32 (10,), the same names: the goal the round's ACTION parsed to (position, longitudinal, binormal,
+  gripper 0/1). LeRobot needs numbers in every frame, so a round whose ACTION did not parse gets its own state (no
+  move) and ``rmdata.action_parsed`` False: filter on that column rather than on the numbers;
+- per-frame strings (never None: LeRobot rejects it; "" stands for none): ``rmdata.user`` (the user turn, as folded:
+  the hint moved out of it), ``rmdata.assistant`` (the assistant turn as folded: the hint that opened the round is the
+  first line of its reasoning), ``rmdata.hint``, ``rmdata.outcome`` ("<status>: <message>" of the move, or
+  "parse_error: <why>" for an ACTION that did not parse) and ``rmdata.teacher_mistake`` (the kind, when known);
+- per-frame bools: ``rmdata.action_parsed`` and ``rmdata.camera_missing`` (a round without an image gets a black frame);
+- ``task``: the episode's instruction.
+The extra columns are named ``rmdata.*`` because LeRobot's policies take every key starting with ``observation`` or
+``action`` as an input or a target.
+
+Episode metadata LeRobot has no place for (info.json drops unknown keys) goes in ``meta/rmdata_episodes.jsonl``: one
+JSON object per exported episode, in LeRobot episode order, holding ``episode_index`` (the LeRobot index),
+``source_id`` (content hash of the episode file: ``rmdata.format.export``), ``source_file`` (its name), ``frames``,
+and every field of ``EpisodeMeta.to_dict()`` (episode id, task, instruction, seed, reset kwargs, teacher, annotator,
+env id and version, rmdata and schema versions, success, failure, n_rounds, timings, created). It is rewritten
+atomically (temp file, fsync, rename) after each episode. It is also what marks a folder as this export's, and what an
+incremental export reads: episodes whose source id it holds are skipped.
+
+Crash safety. LeRobot's own sequence (save_episode then finalize) is not safe against SIGKILL at every moment: from
+save_episode to finalize the dataset holds a parquet file without its footer, and info.json, stats.json and
+tasks.parquet are rewritten in place, so a kill there leaves a folder LeRobot cannot load. So every episode is written
+into a staging dataset ``<out>/.rmdata_staging`` (create for the first one; for later ones a copy of info.json,
+stats.json, tasks.parquet and the last episodes-metadata file, reopened with ``LeRobotDataset.resume``: a reopened
+LeRobot writer starts new data, video and episodes files and needs only the last episode's row). After ``finalize``
+its new files are published into ``<out>`` by rename: videos, data, episodes metadata, tasks.parquet, then info.json,
+whose episode count is the commit point (LeRobot loads ``total_episodes``/``total_frames`` from it and ignores data
+rows and episode rows beyond them), then stats.json (renamed before the commit, the stats would count an episode not
+committed; after it, they lack the newest one for the instant between two renames). Before the first rename a journal
+(``journal.json`` in the staging folder: the LeRobot index, the side-file line, the files it adds) is written, and the
+replaced stats.json and tasks.parquet are kept as hard links. The next export (under an flock on ``<out>``, so that
+two never write at once) reconciles deterministically:
+
+- journal and LeRobot one episode ahead of the side file (killed after the commit): stats.json is moved in if it is
+  still staged, and the journal's line is appended;
+- journal, commit not reached: the files it added are removed, stats.json and tasks.parquet restored;
+- no journal (killed before publishing): the staging folder is dropped, ``<out>`` was never touched;
+- anything else (the counts disagree some other way): ConfigError, nothing is changed.
+So after a kill at any moment ``<out>`` loads with the episodes finished before it, and a rerun completes the export
+with no episode twice. The price: one data, video and episodes-metadata file per episode (LeRobot's ``resume`` starts
+new ones), and a reopened writer per episode (see benchmarks/_export_lerobot.py).
+
+``RMDATA_TEST_LEROBOT_PAUSE`` is a test-only hook: set to ``frame`` (after the first frame), ``commit`` (all files but
+info.json and stats.json published) or ``side`` (committed, side file not written), the export prints ``paused at
+<point>`` and sleeps there, in any episode but LeRobot's first, so that a test can SIGKILL it at that point.
+
+LeRobot's default encoder (SVT-AV1) kills the process (SIGFPE) on frames narrower than 25 pixels and fails below 4
+pixels high: video mode refuses images under ``MIN_VIDEO_SIZE`` with a ConfigError (images mode has no limit).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import filecmp
+import json
+import os
+import re
+import shutil
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from rmdata.errors import ConfigError, EpisodeFormatError, RmdataError
+from rmdata.format.export import ExportSelection, ExportSummary, SourceEpisode, iter_selected, selected_files
+from rmdata.records import Episode, GripperPose, Image, Round
+
+if TYPE_CHECKING:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+IMAGE_MODES = ("video", "images")
+POSE_NAMES = ("x", "y", "z", "lx", "ly", "lz", "bx", "by", "bz", "gripper")
+IMAGE_PREFIX = "observation.images."
+STATE, ACTION = "observation.state", "action"
+USER, ASSISTANT, HINT = "rmdata.user", "rmdata.assistant", "rmdata.hint"
+OUTCOME, MISTAKE = "rmdata.outcome", "rmdata.teacher_mistake"
+# Not "image_missing": LeRobot's stats check takes any key containing "image" for an image and rejects its shape.
+ACTION_PARSED, CAMERA_MISSING = "rmdata.action_parsed", "rmdata.camera_missing"
+STRING_COLUMNS = (USER, ASSISTANT, HINT, OUTCOME, MISTAKE)
+MIN_VIDEO_SIZE = (32, 8)  # width, height: measured limits 25 x 4, with a margin
+
+SIDE_FILE = "meta/rmdata_episodes.jsonl"
+INFO, STATS, TASKS = "meta/info.json", "meta/stats.json", "meta/tasks.parquet"
+EPISODES_DIR = "meta/episodes"
+STAGING = ".rmdata_staging"
+JOURNAL, BEFORE = "journal.json", "before"
+TEST_PAUSE_ENV = "RMDATA_TEST_LEROBOT_PAUSE"
+VIDEO_BACKEND = "pyav"  # torchcodec's wheel needs system FFmpeg libraries; pyav ships its own
+
+
+@dataclass(frozen=True)
+class LeRobotExportConfig:
+    """One LeRobot v3 export.
+
+    selection: which episodes of which dataset folder (tasks, success only).
+    out: the LeRobot dataset folder (the ``root`` to load it from): new, empty, or an earlier export of this kind
+        with the same features (its episodes are kept; only episodes whose source id it lacks are added).
+    repo_id: the LeRobot repository id the dataset is created with (and loaded or pushed under).
+    image_mode: "video" (AV1 mp4 per camera) or "images" (PNG frames in the parquet files).
+    fps: frames per second of the dataset: one frame per round, so rounds are 1/fps seconds apart.
+    progress: show a progress bar (rich) on the terminal.
+    """
+
+    selection: ExportSelection
+    out: Path
+    repo_id: str = "rmdata/episodes"
+    image_mode: str = "video"
+    fps: int = 1
+    progress: bool = False
+
+
+# ------------------------------------------------------------------------------------------------ frames
+def camera_key(image: Image) -> str:
+    # LeRobot refuses "/" in feature names; keep the rest of the camera's name readable.
+    return IMAGE_PREFIX + re.sub(r"[^A-Za-z0-9_.-]", "_", image.camera or "camera")
+
+
+def _first_image(episode: Episode) -> Image | None:
+    return next((r.image for r in episode.rounds if r.image is not None), None)
+
+
+def lerobot_features(episode: Episode, image_mode: str) -> dict[str, dict]:
+    """The LeRobot feature spec of ``episode``'s frames (the camera and image size of its first image)."""
+    image = _first_image(episode)
+    if image is None:
+        raise ConfigError(f"episode {episode.meta.episode_id} has no image; a LeRobot frame needs its camera's")
+    pose = {"dtype": "float32", "shape": (len(POSE_NAMES),), "names": list(POSE_NAMES)}
+    features: dict[str, dict] = {
+        camera_key(image): {"dtype": "video" if image_mode == "video" else "image",
+                            "shape": (image.height, image.width, 3), "names": ["height", "width", "channels"]},
+        STATE: dict(pose), ACTION: dict(pose)}
+    features.update({c: {"dtype": "string", "shape": (1,), "names": None} for c in STRING_COLUMNS})
+    features.update({c: {"dtype": "bool", "shape": (1,), "names": None} for c in (ACTION_PARSED, CAMERA_MISSING)})
+    return features
+
+
+def _state(g: GripperPose) -> np.ndarray:
+    return np.concatenate([g.position, g.longitudinal, g.binormal, [1.0 if g.closed else 0.0]]).astype(np.float32)
+
+
+def _outcome_text(r: Round) -> str:
+    if r.parse_error is not None:
+        return f"parse_error: {r.parse_error}"
+    if r.outcome is None:
+        return ""
+    return f"{r.outcome.status}: {r.outcome.message}" if r.outcome.message else r.outcome.status
+
+
+def _folded_turns(episode: Episode) -> list[tuple[str, str]]:
+    """(user, assistant) of each round, from the folded dialogue: one user and one assistant message per round."""
+    users = [m.text for m in episode.folded if m.role == "user"]
+    answers = [m.text for m in episode.folded if m.role == "assistant"]
+    if len(users) != len(episode.rounds) or len(answers) != len(episode.rounds):
+        raise EpisodeFormatError(f"episode {episode.meta.episode_id}: its folded dialogue has {len(users)} user and "
+                                 f"{len(answers)} assistant turns for {len(episode.rounds)} rounds")
+    return list(zip(users, answers, strict=True))
+
+
+def _pixels(image: Image) -> np.ndarray:
+    import cv2
+
+    bgr = cv2.imdecode(np.frombuffer(image.data, np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise EpisodeFormatError(f"an image of camera {image.camera} does not decode as {image.format}")
+    return np.ascontiguousarray(bgr[..., ::-1])
+
+
+def episode_frames(episode: Episode, features: dict[str, dict]) -> Iterator[dict[str, Any]]:
+    """The LeRobot frames (``add_frame`` dicts, ``task`` included) of ``episode``'s rounds, for ``features``."""
+    key = next(k for k in features if k.startswith(IMAGE_PREFIX))
+    shape = tuple(features[key]["shape"])
+    for r, (user, answer) in zip(episode.rounds, _folded_turns(episode), strict=True):
+        if r.image is None:
+            pixels = np.zeros(shape, np.uint8)
+        elif camera_key(r.image) != key or (r.image.height, r.image.width, 3) != shape:
+            raise ConfigError(f"episode {episode.meta.episode_id} round {r.index}: a {r.image.width}x{r.image.height} "
+                              f"image of {camera_key(r.image)}, but the export holds {shape[1]}x{shape[0]} of {key}")
+        else:
+            pixels = _pixels(r.image)
+        state = _state(r.scene.gripper)
+        yield {key: pixels, STATE: state,
+               ACTION: state.copy() if r.action is None else r.action.as_array().astype(np.float32),
+               USER: user, ASSISTANT: answer, HINT: r.hint or "", OUTCOME: _outcome_text(r),
+               MISTAKE: r.teacher_mistake or "", ACTION_PARSED: np.array([r.action is not None]),
+               CAMERA_MISSING: np.array([r.image is None]), "task": episode.meta.instruction}
+
+
+def side_line(src: SourceEpisode, index: int) -> dict[str, Any]:
+    """The side file's entry of ``src`` as LeRobot episode ``index``."""
+    return {"episode_index": index, "source_id": src.source_id, "source_file": src.path.name,
+            "frames": len(src.episode.rounds), **src.episode.meta.to_dict()}
+
+
+# ------------------------------------------------------------------------------------------------ files
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.partial")
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    _fsync(path.parent)
+
+
+def read_side_file(out: Path) -> list[dict[str, Any]]:
+    """The side file's entries (none when there is no side file yet)."""
+    path = Path(out) / SIDE_FILE
+    if not path.exists():
+        return []
+    try:
+        return [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"{path} is not the rmdata side file of a LeRobot export: {e}") from None
+
+
+def _write_side_file(out: Path, lines: list[dict[str, Any]]) -> None:
+    (out / SIDE_FILE).parent.mkdir(parents=True, exist_ok=True)
+    _write_atomic(out / SIDE_FILE, "".join(json.dumps(x, ensure_ascii=False) + "\n" for x in lines))
+
+
+def _total_episodes(out: Path) -> int:
+    # info.json is LeRobot's commit record; read without importing LeRobot (~10 s) so that recovery stays cheap.
+    path = out / INFO
+    if not path.exists():
+        return 0
+    try:
+        return int(json.loads(path.read_text(encoding="utf-8"))["total_episodes"])
+    except (ValueError, KeyError, TypeError) as e:
+        raise ConfigError(f"{path} is not a LeRobot info.json: {e}") from None
+
+
+def _index_key(path: Path) -> tuple[int, ...]:
+    return tuple(int(n) for n in re.findall(r"\d+", path.relative_to(path.parents[1]).as_posix()))
+
+
+def _check_out(out: Path) -> None:
+    """Refuse an output folder that is neither new/empty nor this export's (side file or staging folder)."""
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"{out} is a file; the LeRobot export needs a folder")
+    if not out.is_dir() or not any(out.iterdir()) or (out / SIDE_FILE).exists() or (out / STAGING).exists():
+        return
+    if (out / INFO).exists():
+        raise ConfigError(f"{out} is a LeRobot dataset that rmdata did not export (it has no {SIDE_FILE}); "
+                          "pick a new or empty output folder")
+    raise ConfigError(f"{out} exists, is not empty and is not a LeRobot export; pick a new or empty output folder")
+
+
+@contextlib.contextmanager
+def _locked(out: Path) -> Iterator[None]:
+    # An flock on the folder itself: released by the kernel when the holder dies, and it leaves no file behind.
+    fd = os.open(out, os.O_RDONLY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ConfigError(f"another export is writing into {out}") from None
+        yield
+    finally:
+        os.close(fd)
+
+
+def recover(out: Path) -> list[dict[str, Any]]:
+    """Finish or undo what a killed export left in ``out`` (see the module docstring); return the side file's lines.
+
+    Idempotent: a recovery killed half-way is completed by the next one. Raises ConfigError when LeRobot's episode
+    count and the side file disagree in a way no journal explains.
+    """
+    lines = read_side_file(out)
+    staging = out / STAGING
+    journal_path = staging / JOURNAL
+    total = _total_episodes(out)
+    if journal_path.exists():
+        journal = json.loads(journal_path.read_text(encoding="utf-8"))
+        index = int(journal["episode_index"])
+        if total == index + 1 and len(lines) == index:  # committed, the side file not written yet
+            if (staging / STATS).exists():  # killed between info.json and stats.json
+                _move(staging / STATS, out / STATS)
+            lines.append(journal["line"])
+            _write_side_file(out, lines)
+        elif total == index and len(lines) == index:  # not committed: undo what was published
+            for rel in journal["adds"]:
+                (out / rel).unlink(missing_ok=True)
+            for rel in (STATS, TASKS):
+                backup = staging / BEFORE / Path(rel).name
+                if backup.exists():
+                    os.replace(backup, out / rel)
+                elif rel not in journal["before"]:
+                    (out / rel).unlink(missing_ok=True)
+        elif not (total == len(lines) == index + 1):
+            raise ConfigError(f"{out}: LeRobot holds {total} episodes, {SIDE_FILE} {len(lines)}, and the staged "
+                              f"episode is number {index}; the folder was changed by something else than this export")
+    if staging.exists():
+        shutil.rmtree(staging)
+    if total != len(lines):
+        raise ConfigError(f"{out}: LeRobot holds {total} episodes but {SIDE_FILE} lists {len(lines)}; the folder was "
+                          "changed by something else than this export")
+    return lines
+
+
+def _pause(point: str, index: int) -> None:
+    """Test-only (``RMDATA_TEST_LEROBOT_PAUSE``): wait at ``point`` of any episode but LeRobot's first, to be killed."""
+    if index >= 1 and os.environ.get(TEST_PAUSE_ENV) == point:
+        print(f"paused at {point}", flush=True)
+        while True:
+            time.sleep(60)
+
+
+# ------------------------------------------------------------------------------------------------ writing
+def _spec(features: dict[str, dict]) -> dict[str, tuple]:
+    return {k: (v["dtype"], tuple(v["shape"]), v["names"] and list(v["names"])) for k, v in features.items()}
+
+
+def _check_features(out: Path, expected: dict[str, dict], fps: int) -> None:
+    from lerobot.datasets.io_utils import load_info
+    from lerobot.utils.constants import DEFAULT_FEATURES
+
+    info = load_info(out)
+    held = {k: v for k, v in info.features.items() if k not in DEFAULT_FEATURES}
+    have, want = _spec(held), _spec(expected)
+    if have != want:
+        diff = sorted(k for k in set(have) | set(want) if have.get(k) != want.get(k))
+        shown = "; ".join(f"{k}: export {have.get(k)}, episode {want.get(k)}" for k in diff)
+        raise ConfigError(f"{out} holds other features than this export writes ({shown}); export into a new folder")
+    if info.fps != fps:
+        raise ConfigError(f"{out} holds a dataset at {info.fps} fps, not {fps}")
+
+
+def _open_staging(cfg: LeRobotExportConfig, out: Path, features: dict[str, dict], index: int) -> LeRobotDataset:
+    """A writable LeRobot dataset in the staging folder, continuing ``out`` (which holds ``index`` episodes)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    staging = out / STAGING
+    video = cfg.image_mode == "video"
+    if index == 0:
+        return LeRobotDataset.create(cfg.repo_id, cfg.fps, features, root=staging, use_videos=video,
+                                     video_backend=VIDEO_BACKEND, streaming_encoding=video)
+    last = max(out.glob(f"{EPISODES_DIR}/*/*.parquet"), key=_index_key)
+    for src in (out / INFO, out / STATS, out / TASKS, last):
+        dst = staging / src.relative_to(out)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(src, dst)
+    ds = LeRobotDataset.resume(cfg.repo_id, root=staging, video_backend=VIDEO_BACKEND, streaming_encoding=video)
+    if ds.meta.total_episodes != index or int(ds.meta.episodes[-1]["episode_index"]) != index - 1:
+        ds.finalize()
+        raise ConfigError(f"{out}: its last episodes file ({last.relative_to(out)}) does not end with episode "
+                          f"{index - 1}; the folder was changed by something else than this export")
+    return ds
+
+
+def _write_staged(cfg: LeRobotExportConfig, out: Path, src: SourceEpisode, features: dict[str, dict],
+                  index: int) -> None:
+    """Write ``src`` as episode ``index`` into the staging folder and finalize it there."""
+    from lerobot.utils.utils import SuppressProgressBars
+
+    try:
+        ds = _open_staging(cfg, out, features, index)
+    except BaseException:
+        shutil.rmtree(out / STAGING, ignore_errors=True)
+        raise
+    try:
+        with SuppressProgressBars():  # `datasets` prints a bar per episode otherwise
+            for i, frame in enumerate(episode_frames(src.episode, features)):
+                ds.add_frame(frame)
+                if i == 0:
+                    _pause("frame", index)
+            ds.save_episode()
+        ds.finalize()
+    except BaseException:
+        with contextlib.suppress(Exception):
+            ds.clear_episode_buffer()  # stops the streaming encoder's threads
+            ds.finalize()
+        # Nothing of this episode reached `out` yet: drop it here rather than leave it to the next run's recovery.
+        shutil.rmtree(out / STAGING, ignore_errors=True)
+        raise
+
+
+def _publish(out: Path, src: SourceEpisode, index: int, lines: list[dict[str, Any]]) -> None:
+    """Move the staged episode's files into ``out``, info.json last, then record it in the side file."""
+    staging = out / STAGING
+    seeded = {Path(INFO), Path(STATS), Path(TASKS)}
+    new = sorted(p.relative_to(staging) for p in staging.rglob("*") if p.is_file())
+    # Files before the metadata that points at them, so that no published row names a file not there yet.
+    adds = sorted((p for p in new if p not in seeded and not (out / p).exists()),
+                  key=lambda p: (p.parts[0] == "meta", p))
+    for p in new:
+        if p not in seeded and p not in adds and not filecmp.cmp(staging / p, out / p, shallow=False):
+            raise RmdataError(f"LeRobot rewrote {p} of an earlier episode; this export cannot append safely")
+    replaces = [p for p in (Path(TASKS), Path(STATS)) if (staging / p).exists()]
+    (staging / BEFORE).mkdir()
+    before = []
+    for p in replaces:
+        if (out / p).exists():  # a hard link keeps the old content once the new file is renamed over it
+            os.link(out / p, staging / BEFORE / p.name)
+            before.append(p.as_posix())
+    line = side_line(src, index)
+    _write_atomic(staging / JOURNAL, json.dumps({"episode_index": index, "line": line, "before": before,
+                                                  "adds": [p.as_posix() for p in adds]}, ensure_ascii=False))
+    for p in [*adds, *replaces]:
+        if p != Path(STATS):
+            _move(staging / p, out / p)
+    _pause("commit", index)
+    _move(staging / INFO, out / INFO)
+    # stats.json after the commit: renamed before it, the stats would count an episode LeRobot does not hold yet
+    if Path(STATS) in replaces:
+        _move(staging / STATS, out / STATS)
+    _pause("side", index)
+    lines.append(line)
+    _write_side_file(out, lines)
+    shutil.rmtree(staging)
+
+
+def _move(src: Path, dst: Path) -> None:
+    _fsync(src)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    os.replace(src, dst)
+    _fsync(dst.parent)
+
+
+def _progress(enabled: bool) -> Any:
+    if not enabled:
+        return contextlib.nullcontext(None)
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    return Progress(TextColumn("[bold]lerobot"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
+                    TimeElapsedColumn())
+
+
+def export_lerobot(cfg: LeRobotExportConfig) -> ExportSummary:
+    """Export the selected episodes of ``cfg.selection.source`` into the LeRobot v3 dataset ``cfg.out``.
+
+    Episodes the export already holds (same source id) are skipped and counted in ``skipped``; what a killed export
+    left is reconciled first. Raises ConfigError for a bad setting, a source that is no dataset folder, an output
+    that is no export of this kind or holds other features (camera, image size or mode, fps), or images too small for
+    video; EpisodeFormatError for a malformed episode file (the episodes finished before it stay).
+    """
+    if cfg.image_mode not in IMAGE_MODES:
+        raise ConfigError(f"unknown image mode {cfg.image_mode!r}; expected one of {', '.join(IMAGE_MODES)}")
+    if not isinstance(cfg.fps, int) or cfg.fps < 1:
+        raise ConfigError(f"fps must be a positive whole number, not {cfg.fps!r}")
+    if not cfg.repo_id or "/" not in cfg.repo_id:
+        raise ConfigError(f"repo_id must read <owner>/<name>, not {cfg.repo_id!r}")
+    files = selected_files(cfg.selection)
+    out = Path(cfg.out)
+    _check_out(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(f"cannot create the export folder {out}: {e}") from None
+    os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1 prints a banner per video otherwise; errors only
+    summary = ExportSummary(target="lerobot", out=out, extra={"image_mode": cfg.image_mode, "repo_id": cfg.repo_id})
+    start = time.perf_counter()
+    with _locked(out), _progress(cfg.progress) as bar:
+        lines = recover(out)
+        held = {x["source_id"] for x in lines}
+        features: dict[str, dict] | None = None
+        task = bar.add_task("lerobot", total=len(files), rate="") if bar is not None else None
+        for path in files:  # one file at a time, so that the bar moves over episodes the filters drop too
+            for src in iter_selected(cfg.selection, [path]):
+                if src.source_id in held:
+                    summary.skipped += 1
+                    continue
+                if features is None:
+                    features = _features_for(cfg, out, src.episode, bool(lines))
+                _check_video_size(cfg, src.episode)
+                _write_staged(cfg, out, src, features, len(lines))
+                _publish(out, src, len(lines), lines)
+                held.add(src.source_id)
+                summary.episodes += 1
+                summary.items += len(src.episode.rounds)
+            if bar is not None:
+                rate = summary.items / max(time.perf_counter() - start, 1e-9)
+                bar.update(task, advance=1, rate=f"{rate:.1f} frames/s")
+        summary.extra.update(total_episodes=len(lines), total_frames=sum(int(x["frames"]) for x in lines))
+    summary.seconds = time.perf_counter() - start
+    return summary
+
+
+def _features_for(cfg: LeRobotExportConfig, out: Path, episode: Episode, existing: bool) -> dict[str, dict]:
+    features = lerobot_features(episode, cfg.image_mode)
+    if existing:
+        _check_features(out, features, cfg.fps)
+    return features
+
+
+def _check_video_size(cfg: LeRobotExportConfig, episode: Episode) -> None:
+    image = _first_image(episode)
+    if cfg.image_mode == "video" and image is not None and (
+            image.width < MIN_VIDEO_SIZE[0] or image.height < MIN_VIDEO_SIZE[1]):
+        raise ConfigError(f"episode {episode.meta.episode_id}: {image.width}x{image.height} images are too small for "
+                          f"LeRobot's AV1 video encoder (at least {MIN_VIDEO_SIZE[0]}x{MIN_VIDEO_SIZE[1]}); "
+                          "use image_mode='images'")
+
+
+__all__ = ["IMAGE_MODES", "POSE_NAMES", "SIDE_FILE", "LeRobotExportConfig", "episode_frames", "export_lerobot",
+           "lerobot_features", "read_side_file", "recover", "side_line"]
