@@ -221,12 +221,12 @@ def test_sft_trainer_trains_two_steps_on_the_trl_export(export, tmp_path):
     instead. The per-round export as prompt-completion (what TRL honours on this stack): two steps with a finite
     loss, and the loss falls on exactly the sample's last answer."""
     import transformers
+    from datasets import load_from_disk
     from packaging.version import Version
     from transformers import AutoModelForImageTextToText, AutoProcessor
     from trl import SFTConfig, SFTTrainer
     from trl.chat_template_utils import has_generation_markers
 
-    from datasets import load_from_disk
     from rmdata.testing.tiny_qwen import build_tiny_qwen25vl
 
     ckpt = build_tiny_qwen25vl(tmp_path / "tiny")
