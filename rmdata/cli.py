@@ -73,6 +73,9 @@ def _collect(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+MAX_LISTED = 50  # problems of an export listed one by one
+
+
 def _validate(args: argparse.Namespace) -> int:
     from rmdata.format.store import validate_path
 
@@ -80,6 +83,16 @@ def _validate(args: argparse.Namespace) -> int:
     if not path.exists():
         print(f"rmdata validate: {path} does not exist", file=sys.stderr)
         return EXIT_USAGE
+    from rmdata.format.export_check import check_export, export_kind
+
+    if path.is_dir() and export_kind(path):
+        check = check_export(path, args.source)
+        for problem in check.problems[:MAX_LISTED]:
+            print(f"{path}: {problem}")
+        if len(check.problems) > MAX_LISTED:
+            print(f"{path}: ... and {len(check.problems) - MAX_LISTED} more")
+        print(f"{check.kind} export: {check.items} item(s) checked, {len(check.problems)} problem(s)")
+        return EXIT_OK if check.ok else EXIT_FAIL
     report = validate_path(path)
     for f, problem in report.problems:
         print(f"{f}: {problem}")
@@ -316,7 +329,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=_collect)
 
     v = sub.add_parser("validate", help="check episode files; exit 0 valid, 1 problems (listed), 2 unreadable/usage")
-    v.add_argument("path", help="a dataset folder or one .mcap file")
+    v.add_argument("path", help="a dataset folder, one .mcap file, or an export (`rmdata export`'s OUT)")
+    v.add_argument("--source", default=None,
+                   help="for an export: the dataset folder it was made from; its successful episodes must all be "
+                        "there, and nothing else")
     v.add_argument("--strict", action="store_true",
                    help="also fail (exit 1) when a folded assistant turn (the hint folded in, as a model trains on "
                         "it) is not the base prompt's <think>...</think> then <answer>...</answer> with nothing "
