@@ -1,14 +1,15 @@
 """rmdata's LeRobot export against LeRobot's own recording loop, on the same frames, in one run.
 
-rmdata:  ``export_lerobot`` over the source folder: reads and decodes every episode file, then per episode writes a
-         staging dataset (create or resume, add_frame, save_episode, finalize) and publishes it (the crash safety).
+rmdata:  ``export_lerobot`` over the source folder: reads and decodes every episode file (in a thread, one episode
+         ahead), writes batches of episodes into a staging dataset (create or resume, add_frame, save_episode per
+         episode, finalize) and publishes each batch (the crash safety).
 lerobot: the plain loop a LeRobot user writes: one ``create``, ``add_frame`` per frame, ``save_episode`` per episode,
          one ``finalize``, fed the frames rmdata builds (``episode_frames``), decoded beforehand (``read_s``).
 Both use the same features (``lerobot_features``), image mode, fps, streaming encoding and video backend, after a
 warm-up episode, with LeRobot imported before either clock starts. ``ratio`` = rmdata_fps / lerobot_fps: what the
-reading, decoding and per-episode crash safety cost, at 1.0 none.
+reading, decoding and per-batch crash safety cost, at 1.0 none.
 
-    .venv/bin/python benchmarks/_export_lerobot.py --episodes 5 --rounds 6 --size 64
+    .venv/bin/python benchmarks/_export_lerobot.py --episodes 10 --rounds 6 --size 256x192 --image-format jpeg
 """
 
 from __future__ import annotations
@@ -77,11 +78,14 @@ def run(source_dir: Path, work: Path, image_mode: str = "video") -> dict[str, fl
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--episodes", type=int, default=5)
+    ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--rounds", type=int, default=6)
-    ap.add_argument("--size", type=int, default=64, help="square image side in pixels")
+    ap.add_argument("--size", default="256x192", help="image size in pixels: WIDTHxHEIGHT, or one side (square)")
+    ap.add_argument("--image-format", default="jpeg", choices=("jpeg", "png"), help="how the source images are stored")
     ap.add_argument("--image-mode", default="video", choices=("video", "images"))
     args = ap.parse_args()
+    width, _, height = args.size.partition("x")
+    size = (int(width), int(height or width))
 
     from rmdata.format import store
     from rmdata.testing.episodes import make_test_episode
@@ -90,9 +94,11 @@ def main() -> None:
         source = Path(tmp) / "source"
         for i in range(args.episodes):
             store.write_episode(source, make_test_episode(args.rounds, episode_id=f"ep_{i + 1:06d}", tag=f"b{i}",
-                                                          image_size=(args.size, args.size), noise_images=True))
+                                                          image_format=args.image_format, image_size=size,
+                                                          noise_images=True))
         res = run(source, Path(tmp) / "work", args.image_mode)
-    print(f"{int(res['episodes'])} episodes, {int(res['frames'])} frames, {args.size}x{args.size} {args.image_mode}: "
+    print(f"{int(res['episodes'])} episodes, {int(res['frames'])} frames, {size[0]}x{size[1]} {args.image_format} "
+          f"-> {args.image_mode}: "
           f"rmdata {res['rmdata_fps']:.1f} frames/s ({res['rmdata_s']:.2f} s, reading ~{res['read_s']:.2f} s), "
           f"LeRobot's loop {res['lerobot_fps']:.1f} frames/s ({res['lerobot_s']:.2f} s), ratio {res['ratio']:.2f}")
 

@@ -23,35 +23,38 @@ JSON object per exported episode, in LeRobot episode order, holding ``episode_in
 ``source_id`` (content hash of the episode file: ``rmdata.format.export``), ``source_file`` (its name), ``frames``,
 and every field of ``EpisodeMeta.to_dict()`` (episode id, task, instruction, seed, reset kwargs, teacher, annotator,
 env id and version, rmdata and schema versions, success, failure, n_rounds, timings, created). It is rewritten
-atomically (temp file, fsync, rename) after each episode. It is also what marks a folder as this export's, and what an
+atomically (temp file, fsync, rename) after each commit. It is also what marks a folder as this export's, and what an
 incremental export reads: episodes whose source id it holds are skipped.
 
 Crash safety. LeRobot's own sequence (save_episode then finalize) is not safe against SIGKILL at every moment: from
 save_episode to finalize the dataset holds a parquet file without its footer, and info.json, stats.json and
-tasks.parquet are rewritten in place, so a kill there leaves a folder LeRobot cannot load. So every episode is written
-into a staging dataset ``<out>/.rmdata_staging`` (create for the first one; for later ones a copy of info.json,
-stats.json, tasks.parquet and the last episodes-metadata file, reopened with ``LeRobotDataset.resume``: a reopened
-LeRobot writer starts new data, video and episodes files and needs only the last episode's row). After ``finalize``
-its new files are published into ``<out>`` by rename: videos, data, episodes metadata, tasks.parquet, then info.json,
-whose episode count is the commit point (LeRobot loads ``total_episodes``/``total_frames`` from it and ignores data
-rows and episode rows beyond them), then stats.json (renamed before the commit, the stats would count an episode not
-committed; after it, they lack the newest one for the instant between two renames). Before the first rename a journal
-(``journal.json`` in the staging folder: the LeRobot index, the side-file line, the files it adds) is written, and the
-replaced stats.json and tasks.parquet are kept as hard links. The next export (under an flock on ``<out>``, so that
-two never write at once) reconciles deterministically:
+tasks.parquet are rewritten in place. So episodes are written in batches (``batch_episodes``, ``batch_seconds``), each
+into a staging dataset ``<out>/.rmdata_staging``: created for the first batch, for later ones a copy of info.json,
+stats.json, tasks.parquet and the last episodes-metadata file reopened with ``LeRobotDataset.resume`` (which starts new
+data, video and episodes files and needs only the last episode's row); then add_frame/save_episode per episode as in
+LeRobot's own loop, one ``finalize``, and the batch's new files are published into ``<out>`` by rename: videos, data,
+episodes metadata, tasks.parquet, then info.json, whose episode count is the commit point (LeRobot ignores data and
+episode rows beyond ``total_episodes``/``total_frames``), then stats.json (renamed before the commit, the stats would
+count episodes not committed). Before the first rename a journal (``journal.json`` in the staging folder: the batch's
+first LeRobot index, its side-file lines, the files it adds) is written, and the replaced stats.json and tasks.parquet
+are kept as hard links. The next export (under an flock on ``<out>``, so that two never write at once) reconciles:
 
-- journal and LeRobot one episode ahead of the side file (killed after the commit): stats.json is moved in if it is
-  still staged, and the journal's line is appended;
+- journal and LeRobot one batch ahead of the side file (killed after the commit): stats.json is moved in if it is
+  still staged, and the journal's lines are appended;
 - journal, commit not reached: the files it added are removed, stats.json and tasks.parquet restored;
 - no journal (killed before publishing): the staging folder is dropped, ``<out>`` was never touched;
 - anything else (the counts disagree some other way): ConfigError, nothing is changed.
-So after a kill at any moment ``<out>`` loads with the episodes finished before it, and a rerun completes the export
-with no episode twice. The price: one data, video and episodes-metadata file per episode (LeRobot's ``resume`` starts
-new ones), and a reopened writer per episode (see benchmarks/_export_lerobot.py).
+So after a kill at any moment ``<out>`` loads with the episodes of every batch committed before it, and a rerun
+completes the export with no episode twice; a kill loses at most the batch being written. A commit costs a reopened
+writer (~0.2 s) and one data, video and episodes-metadata file. Episode files are read, checked and decoded one episode
+ahead in a thread (``_prefetched``), while LeRobot encodes the one before; a file that fails to load or check is found
+before any of its frames is written: the batch's earlier episodes are committed, then the error raised. An error inside
+LeRobot drops the batch.
 
-``RMDATA_TEST_LEROBOT_PAUSE`` is a test-only hook: set to ``frame`` (after the first frame), ``commit`` (all files but
-info.json and stats.json published) or ``side`` (committed, side file not written), the export prints ``paused at
-<point>`` and sleeps there, in any episode but LeRobot's first, so that a test can SIGKILL it at that point.
+``RMDATA_TEST_LEROBOT_PAUSE`` is a test-only hook: ``<point>[:<n>]``, point ``frame`` (after the first frame of a
+batch's second or later episode), ``commit`` (all files but info.json and stats.json published) or ``side``
+(committed, side file not written): the export prints ``paused at <point>`` and sleeps there, in the first batch that
+starts at LeRobot episode ``n`` (default 1) or later, so that a test can SIGKILL it at that point.
 
 LeRobot's default encoder (SVT-AV1) kills the process (SIGFPE) on frames narrower than 25 pixels and fails below 4
 pixels high: video mode refuses images under ``MIN_VIDEO_SIZE`` with a ConfigError (images mode has no limit).
@@ -64,10 +67,12 @@ import fcntl
 import filecmp
 import json
 import os
+import queue
 import re
 import shutil
+import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -99,6 +104,7 @@ STAGING = ".rmdata_staging"
 JOURNAL, BEFORE = "journal.json", "before"
 TEST_PAUSE_ENV = "RMDATA_TEST_LEROBOT_PAUSE"
 VIDEO_BACKEND = "pyav"  # torchcodec's wheel needs system FFmpeg libraries; pyav ships its own
+PREFETCH = 2  # queued items (decoded episodes, end-of-file marks) the reader thread may hold ahead of the writer
 
 
 @dataclass(frozen=True)
@@ -112,6 +118,9 @@ class LeRobotExportConfig:
     image_mode: "video" (AV1 mp4 per camera) or "images" (PNG frames in the parquet files).
     fps: frames per second of the dataset: one frame per round, so rounds are 1/fps seconds apart.
     progress: show a progress bar (rich) on the terminal.
+    batch_episodes, batch_seconds: a batch of episodes is written into one staging dataset and committed at once;
+        it closes after ``batch_episodes`` episodes or at the first episode end ``batch_seconds`` after it opened,
+        whichever comes first, and at the end. A kill loses at most the batch being written.
     """
 
     selection: ExportSelection
@@ -120,6 +129,8 @@ class LeRobotExportConfig:
     image_mode: str = "video"
     fps: int = 1
     progress: bool = False
+    batch_episodes: int = 16
+    batch_seconds: float = 30.0
 
 
 # ------------------------------------------------------------------------------------------------ frames
@@ -292,13 +303,16 @@ def recover(out: Path) -> list[dict[str, Any]]:
     total = _total_episodes(out)
     if journal_path.exists():
         journal = json.loads(journal_path.read_text(encoding="utf-8"))
-        index = int(journal["episode_index"])
-        if total == index + 1 and len(lines) == index:  # committed, the side file not written yet
+        # "episode_index"/"line": a journal of the per-episode commits of rmdata before batches
+        first = int(journal.get("first", journal.get("episode_index", -1)))
+        staged = journal["lines"] if "lines" in journal else [journal["line"]]
+        end = first + len(staged)
+        if total == end and len(lines) == first:  # committed, the side file not written yet
             if (staging / STATS).exists():  # killed between info.json and stats.json
                 _move(staging / STATS, out / STATS)
-            lines.append(journal["line"])
+            lines.extend(staged)
             _write_side_file(out, lines)
-        elif total == index and len(lines) == index:  # not committed: undo what was published
+        elif total == first and len(lines) == first:  # not committed: undo what was published
             for rel in journal["adds"]:
                 (out / rel).unlink(missing_ok=True)
             for rel in (STATS, TASKS):
@@ -307,9 +321,10 @@ def recover(out: Path) -> list[dict[str, Any]]:
                     os.replace(backup, out / rel)
                 elif rel not in journal["before"]:
                     (out / rel).unlink(missing_ok=True)
-        elif not (total == len(lines) == index + 1):
+        elif not (total == len(lines) == end):
             raise ConfigError(f"{out}: LeRobot holds {total} episodes, {SIDE_FILE} {len(lines)}, and the staged "
-                              f"episode is number {index}; the folder was changed by something else than this export")
+                              f"batch is episodes {first} to {end - 1}; the folder was changed by something else "
+                              "than this export")
     if staging.exists():
         shutil.rmtree(staging)
     if total != len(lines):
@@ -318,9 +333,11 @@ def recover(out: Path) -> list[dict[str, Any]]:
     return lines
 
 
-def _pause(point: str, index: int) -> None:
-    """Test-only (``RMDATA_TEST_LEROBOT_PAUSE``): wait at ``point`` of any episode but LeRobot's first, to be killed."""
-    if index >= 1 and os.environ.get(TEST_PAUSE_ENV) == point:
+def _pause(point: str, first: int) -> None:
+    """Test-only (``RMDATA_TEST_LEROBOT_PAUSE=<point>[:<n>]``): wait at ``point`` of a batch starting at LeRobot
+    episode ``first`` >= n (default 1: any batch but LeRobot's first), to be killed there."""
+    want, _, at = os.environ.get(TEST_PAUSE_ENV, "").partition(":")
+    if want == point and first >= int(at or 1):
         print(f"paused at {point}", flush=True)
         while True:
             time.sleep(60)
@@ -368,35 +385,50 @@ def _open_staging(cfg: LeRobotExportConfig, out: Path, features: dict[str, dict]
     return ds
 
 
-def _write_staged(cfg: LeRobotExportConfig, out: Path, src: SourceEpisode, features: dict[str, dict],
-                  index: int) -> None:
-    """Write ``src`` as episode ``index`` into the staging folder and finalize it there."""
-    from lerobot.utils.utils import SuppressProgressBars
+class _Batch:
+    """One staging session: episodes written into the staging dataset one after the other, committed together."""
 
-    try:
-        ds = _open_staging(cfg, out, features, index)
-    except BaseException:
-        shutil.rmtree(out / STAGING, ignore_errors=True)
-        raise
-    try:
+    def __init__(self, cfg: LeRobotExportConfig, out: Path, features: dict[str, dict], first: int) -> None:
+        self.cfg, self.out, self.first = cfg, out, first
+        self.sources: list[SourceEpisode] = []
+        try:
+            self.ds = _open_staging(cfg, out, features, first)
+        except BaseException:
+            shutil.rmtree(out / STAGING, ignore_errors=True)
+            raise
+        self.opened = time.monotonic()  # after the open: its first LeRobot import takes seconds
+
+    def write(self, src: SourceEpisode, frames: list[dict[str, Any]]) -> None:
+        from lerobot.utils.utils import SuppressProgressBars
+
         with SuppressProgressBars():  # `datasets` prints a bar per episode otherwise
-            for i, frame in enumerate(episode_frames(src.episode, features)):
-                ds.add_frame(frame)
-                if i == 0:
-                    _pause("frame", index)
-            ds.save_episode()
-        ds.finalize()
-    except BaseException:
+            for i, frame in enumerate(frames):
+                self.ds.add_frame(frame)
+                if i == 0 and self.sources:  # in the middle of the batch: an episode of it is saved already
+                    _pause("frame", self.first)
+            self.ds.save_episode()
+        self.sources.append(src)
+
+    def full(self) -> bool:
+        return (len(self.sources) >= self.cfg.batch_episodes
+                or time.monotonic() - self.opened >= self.cfg.batch_seconds)
+
+    def commit(self, lines: list[dict[str, Any]]) -> None:
+        """Finalize the staging dataset and publish its episodes into ``out`` (see ``_publish``)."""
+        self.ds.finalize()  # if it fails, the staging folder has no journal yet: the next recovery drops it
+        _publish(self.out, self.sources, self.first, lines)
+
+    def abandon(self) -> None:
+        """Drop the batch: nothing of it reached ``out`` yet (called only before ``_publish``)."""
         with contextlib.suppress(Exception):
-            ds.clear_episode_buffer()  # stops the streaming encoder's threads
-            ds.finalize()
-        # Nothing of this episode reached `out` yet: drop it here rather than leave it to the next run's recovery.
-        shutil.rmtree(out / STAGING, ignore_errors=True)
-        raise
+            self.ds.clear_episode_buffer()  # stops the streaming encoder's threads
+            self.ds.finalize()
+        # Drop it here rather than leave it to the next run's recovery.
+        shutil.rmtree(self.out / STAGING, ignore_errors=True)
 
 
-def _publish(out: Path, src: SourceEpisode, index: int, lines: list[dict[str, Any]]) -> None:
-    """Move the staged episode's files into ``out``, info.json last, then record it in the side file."""
+def _publish(out: Path, sources: Sequence[SourceEpisode], first: int, lines: list[dict[str, Any]]) -> None:
+    """Move the staged batch's files into ``out``, info.json last, then record its episodes in the side file."""
     staging = out / STAGING
     seeded = {Path(INFO), Path(STATS), Path(TASKS)}
     new = sorted(p.relative_to(staging) for p in staging.rglob("*") if p.is_file())
@@ -413,19 +445,19 @@ def _publish(out: Path, src: SourceEpisode, index: int, lines: list[dict[str, An
         if (out / p).exists():  # a hard link keeps the old content once the new file is renamed over it
             os.link(out / p, staging / BEFORE / p.name)
             before.append(p.as_posix())
-    line = side_line(src, index)
-    _write_atomic(staging / JOURNAL, json.dumps({"episode_index": index, "line": line, "before": before,
+    staged = [side_line(src, first + i) for i, src in enumerate(sources)]
+    _write_atomic(staging / JOURNAL, json.dumps({"first": first, "lines": staged, "before": before,
                                                   "adds": [p.as_posix() for p in adds]}, ensure_ascii=False))
     for p in [*adds, *replaces]:
         if p != Path(STATS):
             _move(staging / p, out / p)
-    _pause("commit", index)
+    _pause("commit", first)
     _move(staging / INFO, out / INFO)
-    # stats.json after the commit: renamed before it, the stats would count an episode LeRobot does not hold yet
+    # stats.json after the commit: renamed before it, the stats would count episodes LeRobot does not hold yet
     if Path(STATS) in replaces:
         _move(staging / STATS, out / STATS)
-    _pause("side", index)
-    lines.append(line)
+    _pause("side", first)
+    lines.extend(staged)
     _write_side_file(out, lines)
     shutil.rmtree(staging)
 
@@ -460,6 +492,10 @@ def export_lerobot(cfg: LeRobotExportConfig) -> ExportSummary:
         raise ConfigError(f"fps must be a positive whole number, not {cfg.fps!r}")
     if not cfg.repo_id or "/" not in cfg.repo_id:
         raise ConfigError(f"repo_id must read <owner>/<name>, not {cfg.repo_id!r}")
+    if not isinstance(cfg.batch_episodes, int) or cfg.batch_episodes < 1:
+        raise ConfigError(f"batch_episodes must be a positive whole number, not {cfg.batch_episodes!r}")
+    if not isinstance(cfg.batch_seconds, (int, float)) or not cfg.batch_seconds >= 0:
+        raise ConfigError(f"batch_seconds must be a number of seconds >= 0, not {cfg.batch_seconds!r}")
     files = selected_files(cfg.selection)
     out = Path(cfg.out)
     _check_out(out)
@@ -472,28 +508,96 @@ def export_lerobot(cfg: LeRobotExportConfig) -> ExportSummary:
     start = time.perf_counter()
     with _locked(out), _progress(cfg.progress) as bar:
         lines = recover(out)
-        held = {x["source_id"] for x in lines}
-        features: dict[str, dict] | None = None
         task = bar.add_task("lerobot", total=len(files), rate="") if bar is not None else None
-        for path in files:  # one file at a time, so that the bar moves over episodes the filters drop too
-            for src in iter_selected(cfg.selection, [path]):
-                if src.source_id in held:
-                    summary.skipped += 1
+        batch: _Batch | None = None
+        items = _prefetched(cfg, out, files, {x["source_id"] for x in lines}, bool(lines))
+        try:
+            for kind, value in items:
+                if kind == "file":  # one mark per file, so that the bar moves over episodes the filters drop too
+                    summary.skipped += value
+                    if bar is not None:
+                        rate = summary.items / max(time.perf_counter() - start, 1e-9)
+                        bar.update(task, advance=1, rate=f"{rate:.1f} frames/s")
                     continue
-                if features is None:
-                    features = _features_for(cfg, out, src.episode, bool(lines))
-                _check_video_size(cfg, src.episode)
-                _write_staged(cfg, out, src, features, len(lines))
-                _publish(out, src, len(lines), lines)
-                held.add(src.source_id)
-                summary.episodes += 1
-                summary.items += len(src.episode.rounds)
-            if bar is not None:
-                rate = summary.items / max(time.perf_counter() - start, 1e-9)
-                bar.update(task, advance=1, rate=f"{rate:.1f} frames/s")
+                if kind == "episode":
+                    src, features, frames = value
+                    batch = batch or _Batch(cfg, out, features, len(lines))
+                    batch.write(src, frames)
+                    summary.episodes += 1
+                    summary.items += len(frames)
+                # Commit a full batch, at the end, and before a bad file's error (it was found before any of its
+                # frames was written: the episodes finished before it stay).
+                if batch is not None and (kind != "episode" or batch.full()):
+                    batch, done = None, batch  # from here on a failure is the journal's to reconcile
+                    done.commit(lines)
+                if kind == "error":
+                    raise value
+        except BaseException:
+            if batch is not None:
+                batch.abandon()
+            raise
+        finally:
+            items.close()
         summary.extra.update(total_episodes=len(lines), total_frames=sum(int(x["frames"]) for x in lines))
     summary.seconds = time.perf_counter() - start
     return summary
+
+
+def _prefetched(cfg: LeRobotExportConfig, out: Path, files: list[Path], held: set[str],
+                existing: bool) -> Iterator[tuple[str, Any]]:
+    """What the writer needs, in file order: ("episode", (source, features, frames)) for each episode to write,
+    ("file", episodes skipped) after each file, and last ("end", None), or ("error", exception) for a file that does
+    not load or check.
+
+    A thread does the reading (MCAP, hashing), checking and image decoding, one episode ahead through a bounded queue,
+    so that it runs while LeRobot encodes the episode before (cv2's decoder and LeRobot's encoder threads release
+    the GIL). Every frame of an episode is decoded before it is handed over, so that a bad image never leaves half an
+    episode in LeRobot's buffer. Closing the generator stops the thread.
+    """
+    q: queue.Queue[tuple[str, Any]] = queue.Queue(maxsize=PREFETCH)
+    stop = threading.Event()
+
+    def put(item: tuple[str, Any]) -> bool:
+        while not stop.is_set():
+            with contextlib.suppress(queue.Full):
+                q.put(item, timeout=0.1)
+                return True
+        return False
+
+    def read() -> None:
+        features: dict[str, dict] | None = None
+        seen = set(held)  # and the episodes queued: a file twice in the source is written once
+        try:
+            for path in files:
+                skipped = 0
+                for src in iter_selected(cfg.selection, [path]):
+                    if src.source_id in seen:
+                        skipped += 1
+                        continue
+                    if features is None:
+                        features = _features_for(cfg, out, src.episode, existing)
+                    _check_video_size(cfg, src.episode)
+                    frames = list(episode_frames(src.episode, features))
+                    seen.add(src.source_id)
+                    if not put(("episode", (src, features, frames))):
+                        return
+                if not put(("file", skipped)):
+                    return
+        except BaseException as e:  # handed to the writer, which raises it in order
+            put(("error", e))
+        finally:
+            put(("end", None))
+
+    thread = threading.Thread(target=read, name="rmdata-lerobot-read", daemon=True)
+    thread.start()
+    try:
+        while True:
+            yield (item := q.get())
+            if item[0] != "episode" and item[0] != "file":
+                return
+    finally:
+        stop.set()
+        thread.join()
 
 
 def _features_for(cfg: LeRobotExportConfig, out: Path, episode: Episode, existing: bool) -> dict[str, dict]:

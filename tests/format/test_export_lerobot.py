@@ -1,7 +1,7 @@
 """The LeRobot v3 export, read back only through LeRobot's own ``LeRobotDataset`` (plus the documented side file, which
 is plain JSON lines). Expected values come from the source episodes as the store loads them, never from the export
-module. The kill tests stop real export processes at three points of their second episode (the module's test-only
-pause hook) and SIGKILL them there."""
+module. The kill tests stop real export processes at three points of a batch (the module's test-only pause hook: in
+the middle of it, at its commit, after it) and SIGKILL them there."""
 
 from __future__ import annotations
 
@@ -134,6 +134,11 @@ def check_dataset(lerobot, out: Path, source: Path, video: bool, n_episodes: int
     assert (out / ".rmdata_staging").exists() is not finished
 
 
+def data_files(out: Path) -> int:
+    """LeRobot's data files: ``resume`` starts a new one, so one per committed batch."""
+    return len(list((out / "data").rglob("*.parquet")))
+
+
 def export(source: Path, out: Path, mode: str = "images", **kw):
     return export_lerobot(LeRobotExportConfig(ExportSelection(source), out, image_mode=mode, **kw))
 
@@ -161,41 +166,53 @@ def test_video_mode_frames_equal_the_source(lerobot, tmp_path):
 def test_incremental_export_adds_only_new_episodes(lerobot, tmp_path):
     src, out = tmp_path / "src", tmp_path / "out"
     write_source(src, 1, 2)
-    assert export(src, out).episodes == 2
-    write_source(src, 3, 2)
-    summary = export(src, out)
-    assert (summary.episodes, summary.skipped, summary.items) == (2, 2, 2 + 3)
-    assert summary.extra["total_episodes"] == 4
+    assert export(src, out, batch_seconds=0).episodes == 2  # every episode a batch of its own
+    assert data_files(out) == 2
+    write_source(src, 3, 3)
+    summary = export(src, out, batch_episodes=2)
+    assert (summary.episodes, summary.skipped, summary.items) == (3, 2, 2 + 3 + 4)
+    assert summary.extra["total_episodes"] == 5
+    assert data_files(out) == 2 + 2  # a batch of two, and the last episode's
     check_dataset(lerobot, out, src, video=False)
     again = export(src, out)
-    assert (again.episodes, again.skipped) == (0, 4)
-    assert load(lerobot, out).num_episodes == 4
+    assert (again.episodes, again.skipped) == (0, 5)
+    assert load(lerobot, out).num_episodes == 5
+
+
+def test_one_batch_by_default(lerobot, images_export):
+    assert data_files(images_export[1]) == 1
 
 
 # ------------------------------------------------------------------------------------------------ kills
-KILL_POINTS = {"frame": 1, "commit": 1, "side": 2}  # kill point -> episodes LeRobot holds after the kill
+N_KILL = 4  # source episodes of the kill tests
+# (kill point, batch_episodes) -> episodes LeRobot holds after the kill. Batches of 2: killed in the second batch, in
+# its second episode ("frame"), at its commit, or after it; the default batch (all 4 episodes): killed in it.
+KILLS = {("frame", 2): 2, ("commit", 2): 2, ("side", 2): 4, ("frame", 16): 0, ("commit", 16): 0, ("side", 16): 4}
 _EXPORT = ("import sys; from pathlib import Path; from rmdata.format.export import ExportSelection; "
            "from rmdata.format.lerobot_export import LeRobotExportConfig, export_lerobot; "
-           "export_lerobot(LeRobotExportConfig(ExportSelection(Path(sys.argv[1])), Path(sys.argv[2])))")
+           "export_lerobot(LeRobotExportConfig(ExportSelection(Path(sys.argv[1])), Path(sys.argv[2]), "
+           "batch_episodes=int(sys.argv[3]), batch_seconds=1e9))")  # batches by count alone, however loaded the machine
 
 
 @pytest.fixture(scope="module")
-def killed(tmp_path_factory) -> tuple[Path, dict[str, Path]]:
-    """One video export per kill point, all started at once, each SIGKILLed where it paused in its 2nd episode."""
+def killed(tmp_path_factory) -> tuple[Path, dict[tuple[str, int], Path]]:
+    """One video export per kill, all started at once, each SIGKILLed where it paused in its last batch."""
     root = tmp_path_factory.mktemp("kill")
-    write_source(root / "src", 1, 3, size=VIDEO_SIZE)
-    outs = {point: root / point for point in KILL_POINTS}
-    logs = {point: open(root / f"{point}.log", "w") for point in KILL_POINTS}
-    procs = {point: subprocess.Popen(
-        [sys.executable, "-c", _EXPORT, str(root / "src"), str(out)], stdout=subprocess.PIPE, stderr=logs[point],
-        text=True, env={**os.environ, TEST_PAUSE_ENV: point}) for point, out in outs.items()}
-    deadline = time.monotonic() + 150
+    write_source(root / "src", 1, N_KILL, size=VIDEO_SIZE)
+    outs = {kill: root / f"{kill[0]}-{kill[1]}" for kill in KILLS}
+    logs = {kill: open(out.with_suffix(".log"), "w") for kill, out in outs.items()}
+    # ":2": pause in the batch that starts at LeRobot episode 2; ":0": in the first
+    procs = {(point, batch): subprocess.Popen(
+        [sys.executable, "-c", _EXPORT, str(root / "src"), str(out), str(batch)], stdout=subprocess.PIPE,
+        stderr=logs[point, batch], text=True, env={**os.environ, TEST_PAUSE_ENV: f"{point}:{2 if batch == 2 else 0}"})
+        for (point, batch), out in outs.items()}
+    deadline = time.monotonic() + 240
     try:
-        for point, p in procs.items():
+        for kill, p in procs.items():
             ready, _, _ = select.select([p.stdout], [], [], max(deadline - time.monotonic(), 0))
             line = p.stdout.readline() if ready else ""
-            assert line.strip() == f"paused at {point}", (root / f"{point}.log").read_text()[-3000:]
-            assert len(side_lines(outs[point])) == 1  # the first episode is finished
+            assert line.strip() == f"paused at {kill[0]}", outs[kill].with_suffix(".log").read_text()[-3000:]
+            assert len(side_lines(outs[kill])) == (2 if kill[1] == 2 else 0)  # the batches before are finished
             p.send_signal(signal.SIGKILL)
             assert p.wait(30) == -signal.SIGKILL
     finally:
@@ -209,20 +226,23 @@ def killed(tmp_path_factory) -> tuple[Path, dict[str, Path]]:
     return root / "src", outs
 
 
-@pytest.mark.parametrize("point", list(KILL_POINTS))
-def test_a_killed_export_loads_and_a_rerun_completes_it(lerobot, killed, point):
+@pytest.mark.parametrize("kill", list(KILLS), ids=[f"{p}-batch{b}" for p, b in KILLS])
+def test_a_killed_export_loads_and_a_rerun_completes_it(lerobot, killed, kill):
     src, outs = killed
-    out = outs[point]
-    if point == "side":  # LeRobot committed episode 2, the side file does not list it yet
+    out, held = outs[kill], KILLS[kill]
+    committed = len(side_lines(out))
+    if kill[0] == "side":  # LeRobot committed the batch, the side file does not list it yet
         ds = load(lerobot, out)
-        frames = sum(len(e.rounds) for e in source_episodes(src)[:2])
-        assert ds.num_episodes == 2 and len(ds) == frames == int(ds.meta.stats["action"]["count"][0])
-        assert len(side_lines(out)) == 1
-    else:
-        check_dataset(lerobot, out, src, video=True, n_episodes=KILL_POINTS[point], finished=False)
+        frames = sum(len(e.rounds) for e in source_episodes(src)[:held])
+        assert ds.num_episodes == held and len(ds) == frames == int(ds.meta.stats["action"]["count"][0])
+        assert committed == held - (2 if kill[1] == 2 else 4)
+    elif held:
+        check_dataset(lerobot, out, src, video=True, n_episodes=held, finished=False)
+    else:  # killed in the first batch: no commit yet, nothing for LeRobot to load
+        assert not (out / "meta" / "info.json").exists() and committed == 0
     summary = export(src, out, "video")
     # the rerun adopts what the journal proves committed, and writes the rest, each episode once
-    assert summary.skipped == KILL_POINTS[point] and summary.episodes == 3 - KILL_POINTS[point]
+    assert summary.skipped == held and summary.episodes == N_KILL - held
     check_dataset(lerobot, out, src, video=True)
 
 
