@@ -102,7 +102,7 @@ class ScriptedTeacher:
         plan = plan_from_instruction(instruction)
         answers = [m.text for m in conversation.messages if m.role == "assistant"]
         turn = Turn(hint=users[-1].hint, last_action=_last_action(conversation),
-                    claimed_done=bool(answers) and DONE_CLAIM in answers[-1],
+                    claimed_done=any(DONE_CLAIM in a for a in answers),
                     replacing=any(REPLACE_CLAIM in a for a in answers),
                     told_off=any(hint_kind(m.hint) == "off_xy" for m in users),
                     unreachable=tuple(_unreachable_actions(conversation)), first=len(users) == 1)
@@ -137,7 +137,7 @@ class Turn:
     last_action: GoalPose | None = None
     unreachable: tuple[GoalPose, ...] = ()  # every earlier ACTION the loop reported it could not reach
     first: bool = True  # the conversation's first answer: the plan is set out in full
-    claimed_done: bool = False  # the last answer said the part already lay where the task wants it
+    claimed_done: bool = False  # an earlier answer said the part already lay where the task wants it
     replacing: bool = False  # an earlier answer set out to pick the part up again and place it more precisely
     told_off: bool = False  # a hint of this episode said the gripper was off in x or y
 
