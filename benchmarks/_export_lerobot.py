@@ -21,13 +21,8 @@ from pathlib import Path
 from typing import Any
 
 from rmdata.format.export import ExportSelection, iter_selected
-from rmdata.format.lerobot_export import (
-    VIDEO_BACKEND,
-    LeRobotExportConfig,
-    episode_frames,
-    export_lerobot,
-    lerobot_features,
-)
+from rmdata.format.lerobot_export import VIDEO_BACKEND, LeRobotExportConfig, export_lerobot
+from rmdata.format.lerobot_frames import episode_frames, lerobot_features
 
 
 def _plain_loop(episodes: list[list[dict[str, Any]]], features: dict, root: Path, cfg: LeRobotExportConfig) -> None:

@@ -13,12 +13,11 @@ listed and skipped. The thresholds are ``AuditConfig`` fields. The checks, by ke
 - ``target``: rounds with a parsed ACTION whose reasoning's target line (``rmdata.reasoning.stated_target``)
   disagrees with it: position off by more than 1 mm in a coordinate (plus 0.5 mm for the 3-decimal printing), an
   axis by more than 2°, or the gripper. Turns without a target line are counted, not judged. Threshold 0.
-- ``below_table``: ACTIONs with z < 0; the table top is z = 0 in every task's world frame. Threshold 0.
+- ``below_table``: ACTIONs with z < 0 (the table top in every task's frame). Threshold 0.
 - ``grasp_axis``: grasps (an ACTION that closes the gripper while the scene's gripper is open) of an elongated
   part (the scene part nearest in xy within 5 cm, longest side ≥ 1.3 × its shortest): the gripper's binormal must
   be within 10° of perpendicular to the part's longitudinal axis, as the base prompt asks. Threshold 0.
-- ``standalone``: ACTIONs that open or close the gripper and also move it more than 1 cm (the base prompt:
-  "gripper opening/closing should be a standalone step"). Threshold 0.
+- ``standalone``: ACTIONs that open or close the gripper and move it more than 1 cm (a standalone step). Threshold 0.
 - ``axis_jumps``: of the (part, two consecutive rounds) pairs in which a part stayed put (centre moved < 5 mm), the
   share whose longitudinal axis turned more than 60° (sign-free): the scene table flip-flops. Threshold ≤ 0.5 %.
   The detail counts the elongated parts apart: a cube's axes are not determined, so they may turn freely.
@@ -28,13 +27,11 @@ listed and skipped. The thresholds are ``AuditConfig`` fields. The checks, by ke
 - ``mistake_named``: of the rounds with a recorded teacher mistake and a round after them, the share whose next
   hint names that mistake (``MISTAKE_HINT``). Threshold ≥ 90 %.
 - ``praise_after_mistake``: mistakes answered by generic praise. Threshold 0. ``unhinted_mistakes``: by no hint. INFO.
-- ``repeat_after_failure``: rounds that did not reach their goal followed by the same ACTION (position within 1 mm,
-  same gripper). Threshold 0.
+- ``repeat_after_failure``: unreached rounds followed by the same ACTION (1 mm, same gripper). Threshold 0.
 - ``templates``: the reasoning of every folded assistant turn cut into sentences, numbers as ``#`` and vectors as
   ``[#]``: distinct templates per sentence, and how many templates make up half of all sentences. WARN when the
   10 commonest cover more than 50 % (judged from 200 sentences on; below, INFO).
-- ``image_mentions``: share of folded assistant turns whose reasoning refers to the image ("image", "I can see",
-  "the camera", "visible", "occluded"...). INFO.
+- ``image_mentions``: share of turns whose reasoning refers to the image ("image", "I can see", "occluded"). INFO.
 Per task the report also counts episodes, rounds, the success share and the rounds with a recorded teacher mistake.
 """
 
@@ -232,6 +229,16 @@ def _files(path: Path, include_failed: bool) -> list[Path]:
     from rmdata.format.store import episode_files
 
     return [path] if path.is_file() else episode_files(path, include_failed)
+
+
+def _folder_files(path: Path, include_failed: bool) -> list[Path]:
+    if not path.is_dir():
+        raise ConfigError(f"{path} {'does not exist' if not path.exists() else 'is a file, not a dataset folder'}")
+    found = _files(path, include_failed)
+    if not found:
+        raise ConfigError(f"{path} holds no episodes: a dataset folder holds its episodes' .mcap files (of its "
+                          "subfolders only failed/ is read, with --include-failed)")
+    return found
 
 
 def strict_format_problems(path: Path | str) -> list[FormatViolation]:
@@ -558,17 +565,8 @@ def run_audit(cfg: AuditConfig) -> AuditReport:
     listed in ``unreadable`` and fail the ``files`` row; they never stop the audit.
     """
     folders = [Path(cfg.path), *map(Path, cfg.also)]
-    named: dict[Path, str] = {}  # file -> its name in the report (with its folder's when there are several)
-    for path in folders:
-        if not path.is_dir():
-            what = "does not exist" if not path.exists() else "is a file, not a dataset folder"
-            raise ConfigError(f"{path} {what}")
-        found = _files(path, cfg.include_failed)
-        if not found:
-            raise ConfigError(f"{path} holds no episodes: a dataset folder holds its episodes' .mcap files (of its "
-                              "subfolders only failed/ is read, with --include-failed)")
-        for f in found:
-            named[f] = str(f.relative_to(path)) if len(folders) == 1 else f"{path.name}/{f.relative_to(path)}"
+    named = {f: str(f.relative_to(p)) if len(folders) == 1 else f"{p.name}/{f.relative_to(p)}"
+             for p in folders for f in _folder_files(p, cfg.include_failed)}  # file -> its name in the report
     files = list(named)
     tally = _Tally(cfg)
     unreadable: list[FileProblem] = []

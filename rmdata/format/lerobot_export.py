@@ -77,25 +77,21 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
-from rmdata.errors import ConfigError, EpisodeFormatError, RmdataError
+from rmdata.errors import ConfigError, RmdataError
+from rmdata.format.durable import fsync_path
 from rmdata.format.export import ExportSelection, ExportSummary, SourceEpisode, iter_selected, selected_files
-from rmdata.records import Episode, GripperPose, Image, Round
+from rmdata.format.lerobot_frames import (
+    IMAGE_MODES,
+    MIN_VIDEO_SIZE,
+    POSE_NAMES,
+    episode_frames,
+    first_image,
+    lerobot_features,
+)
+from rmdata.records import Episode
 
 if TYPE_CHECKING:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-IMAGE_MODES = ("video", "images")
-POSE_NAMES = ("x", "y", "z", "lx", "ly", "lz", "bx", "by", "bz", "gripper")
-IMAGE_PREFIX = "observation.images."
-STATE, ACTION = "observation.state", "action"
-USER, ASSISTANT, HINT = "rmdata.user", "rmdata.assistant", "rmdata.hint"
-OUTCOME, MISTAKE = "rmdata.outcome", "rmdata.teacher_mistake"
-# Not "image_missing": LeRobot's stats check takes any key containing "image" for an image and rejects its shape.
-ACTION_PARSED, CAMERA_MISSING = "rmdata.action_parsed", "rmdata.camera_missing"
-STRING_COLUMNS = (USER, ASSISTANT, HINT, OUTCOME, MISTAKE)
-MIN_VIDEO_SIZE = (32, 8)  # width, height: measured limits 25 x 4, with a margin
 
 SIDE_FILE = "meta/rmdata_episodes.jsonl"
 INFO, STATS, TASKS = "meta/info.json", "meta/stats.json", "meta/tasks.parquet"
@@ -134,81 +130,6 @@ class LeRobotExportConfig:
 
 
 # ------------------------------------------------------------------------------------------------ frames
-def camera_key(image: Image) -> str:
-    # LeRobot refuses "/" in feature names; keep the rest of the camera's name readable.
-    return IMAGE_PREFIX + re.sub(r"[^A-Za-z0-9_.-]", "_", image.camera or "camera")
-
-
-def _first_image(episode: Episode) -> Image | None:
-    return next((r.image for r in episode.rounds if r.image is not None), None)
-
-
-def lerobot_features(episode: Episode, image_mode: str) -> dict[str, dict]:
-    """The LeRobot feature spec of ``episode``'s frames (the camera and image size of its first image)."""
-    image = _first_image(episode)
-    if image is None:
-        raise ConfigError(f"episode {episode.meta.episode_id} has no image; a LeRobot frame needs its camera's")
-    pose = {"dtype": "float32", "shape": (len(POSE_NAMES),), "names": list(POSE_NAMES)}
-    features: dict[str, dict] = {
-        camera_key(image): {"dtype": "video" if image_mode == "video" else "image",
-                            "shape": (image.height, image.width, 3), "names": ["height", "width", "channels"]},
-        STATE: dict(pose), ACTION: dict(pose)}
-    features.update({c: {"dtype": "string", "shape": (1,), "names": None} for c in STRING_COLUMNS})
-    features.update({c: {"dtype": "bool", "shape": (1,), "names": None} for c in (ACTION_PARSED, CAMERA_MISSING)})
-    return features
-
-
-def _state(g: GripperPose) -> np.ndarray:
-    return np.concatenate([g.position, g.longitudinal, g.binormal, [1.0 if g.closed else 0.0]]).astype(np.float32)
-
-
-def _outcome_text(r: Round) -> str:
-    if r.parse_error is not None:
-        return f"parse_error: {r.parse_error}"
-    if r.outcome is None:
-        return ""
-    return f"{r.outcome.status}: {r.outcome.message}" if r.outcome.message else r.outcome.status
-
-
-def _folded_turns(episode: Episode) -> list[tuple[str, str]]:
-    """(user, assistant) of each round, from the folded dialogue: one user and one assistant message per round."""
-    users = [m.text for m in episode.folded if m.role == "user"]
-    answers = [m.text for m in episode.folded if m.role == "assistant"]
-    if len(users) != len(episode.rounds) or len(answers) != len(episode.rounds):
-        raise EpisodeFormatError(f"episode {episode.meta.episode_id}: its folded dialogue has {len(users)} user and "
-                                 f"{len(answers)} assistant turns for {len(episode.rounds)} rounds")
-    return list(zip(users, answers, strict=True))
-
-
-def _pixels(image: Image) -> np.ndarray:
-    import cv2
-
-    bgr = cv2.imdecode(np.frombuffer(image.data, np.uint8), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise EpisodeFormatError(f"an image of camera {image.camera} does not decode as {image.format}")
-    return np.ascontiguousarray(bgr[..., ::-1])
-
-
-def episode_frames(episode: Episode, features: dict[str, dict]) -> Iterator[dict[str, Any]]:
-    """The LeRobot frames (``add_frame`` dicts, ``task`` included) of ``episode``'s rounds, for ``features``."""
-    key = next(k for k in features if k.startswith(IMAGE_PREFIX))
-    shape = tuple(features[key]["shape"])
-    for r, (user, answer) in zip(episode.rounds, _folded_turns(episode), strict=True):
-        if r.image is None:
-            pixels = np.zeros(shape, np.uint8)
-        elif camera_key(r.image) != key or (r.image.height, r.image.width, 3) != shape:
-            raise ConfigError(f"episode {episode.meta.episode_id} round {r.index}: a {r.image.width}x{r.image.height} "
-                              f"image of {camera_key(r.image)}, but the export holds {shape[1]}x{shape[0]} of {key}")
-        else:
-            pixels = _pixels(r.image)
-        state = _state(r.scene.gripper)
-        yield {key: pixels, STATE: state,
-               ACTION: state.copy() if r.action is None else r.action.as_array().astype(np.float32),
-               USER: user, ASSISTANT: answer, HINT: r.hint or "", OUTCOME: _outcome_text(r),
-               MISTAKE: r.teacher_mistake or "", ACTION_PARSED: np.array([r.action is not None]),
-               CAMERA_MISSING: np.array([r.image is None]), "task": episode.meta.instruction}
-
-
 def side_line(src: SourceEpisode, index: int) -> dict[str, Any]:
     """The side file's entry of ``src`` as LeRobot episode ``index``."""
     return {"episode_index": index, "source_id": src.source_id, "source_file": src.path.name,
@@ -216,14 +137,6 @@ def side_line(src: SourceEpisode, index: int) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------------------------------------ files
-def _fsync(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def _write_atomic(path: Path, text: str) -> None:
     tmp = path.with_name(f".{path.name}.partial")
     with open(tmp, "w", encoding="utf-8") as f:
@@ -231,7 +144,7 @@ def _write_atomic(path: Path, text: str) -> None:
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
-    _fsync(path.parent)
+    fsync_path(path.parent)
 
 
 def read_side_file(out: Path) -> list[dict[str, Any]]:
@@ -463,10 +376,10 @@ def _publish(out: Path, sources: Sequence[SourceEpisode], first: int, lines: lis
 
 
 def _move(src: Path, dst: Path) -> None:
-    _fsync(src)
+    fsync_path(src)
     dst.parent.mkdir(parents=True, exist_ok=True)
     os.replace(src, dst)
-    _fsync(dst.parent)
+    fsync_path(dst.parent)
 
 
 def _progress(enabled: bool) -> Any:
@@ -608,7 +521,7 @@ def _features_for(cfg: LeRobotExportConfig, out: Path, episode: Episode, existin
 
 
 def _check_video_size(cfg: LeRobotExportConfig, episode: Episode) -> None:
-    image = _first_image(episode)
+    image = first_image(episode)
     if cfg.image_mode == "video" and image is not None and (
             image.width < MIN_VIDEO_SIZE[0] or image.height < MIN_VIDEO_SIZE[1]):
         raise ConfigError(f"episode {episode.meta.episode_id}: {image.width}x{image.height} images are too small for "
