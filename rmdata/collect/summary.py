@@ -75,12 +75,12 @@ class CollectSummary:
 
 
 def progress_bar(enabled: bool):
+    """The collector's bar (the exports' style, on stdout), or None when there is none to draw."""
     if not enabled:
         return contextlib.nullcontext(None)
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rmdata.format.export import progress_bar as bar
 
-    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), transient=False)
+    return bar(True, stderr=False)
 
 
 def format_summary(s: CollectSummary) -> str:

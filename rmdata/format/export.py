@@ -66,6 +66,18 @@ def iter_selected(sel: ExportSelection, files: list[Path] | None = None) -> Iter
         yield SourceEpisode(path, ep, file_id(path))
 
 
+def progress_bar(enabled: bool, *, stderr: bool = True):
+    """rmdata's one bar style for long runs (collection and exports): the description, the bar, done / total, a
+    ``rate`` field the caller sets (``add_task(..., rate="")``), elapsed time. A disabled bar is a silent no-op, so
+    callers need no branches."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), console=Console(stderr=stderr),
+                    transient=False, disable=not enabled)
+
+
 @dataclass
 class ExportSummary:
     """What an export did: episodes written (and skipped as already held), frames or samples, the output."""
@@ -85,4 +97,5 @@ class ExportSummary:
                 f"{self.seconds:.1f} s -> {self.out}")
 
 
-__all__ = ["ExportSelection", "ExportSummary", "SourceEpisode", "file_id", "iter_selected", "selected_files"]
+__all__ = ["ExportSelection", "ExportSummary", "SourceEpisode", "file_id", "iter_selected", "progress_bar",
+           "selected_files"]

@@ -79,7 +79,14 @@ from typing import TYPE_CHECKING, Any
 
 from rmdata.errors import ConfigError, RmdataError
 from rmdata.format.durable import fsync_path
-from rmdata.format.export import ExportSelection, ExportSummary, SourceEpisode, iter_selected, selected_files
+from rmdata.format.export import (
+    ExportSelection,
+    ExportSummary,
+    SourceEpisode,
+    iter_selected,
+    progress_bar,
+    selected_files,
+)
 from rmdata.format.lerobot_frames import (
     IMAGE_MODES,
     MIN_VIDEO_SIZE,
@@ -382,15 +389,6 @@ def _move(src: Path, dst: Path) -> None:
     fsync_path(dst.parent)
 
 
-def _progress(enabled: bool) -> Any:
-    if not enabled:
-        return contextlib.nullcontext(None)
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    return Progress(TextColumn("[bold]lerobot"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
-                    TimeElapsedColumn())
-
-
 def export_lerobot(cfg: LeRobotExportConfig) -> ExportSummary:
     """Export the selected episodes of ``cfg.selection.source`` into the LeRobot v3 dataset ``cfg.out``.
 
@@ -419,18 +417,17 @@ def export_lerobot(cfg: LeRobotExportConfig) -> ExportSummary:
     os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1 prints a banner per video otherwise; errors only
     summary = ExportSummary(target="lerobot", out=out, extra={"image_mode": cfg.image_mode, "repo_id": cfg.repo_id})
     start = time.perf_counter()
-    with _locked(out), _progress(cfg.progress) as bar:
+    with _locked(out), progress_bar(cfg.progress) as bar:
         lines = recover(out)
-        task = bar.add_task("lerobot", total=len(files), rate="") if bar is not None else None
+        task = bar.add_task("lerobot", total=len(files), rate="")
         batch: _Batch | None = None
         items = _prefetched(cfg, out, files, {x["source_id"] for x in lines}, bool(lines))
         try:
             for kind, value in items:
                 if kind == "file":  # one mark per file, so that the bar moves over episodes the filters drop too
                     summary.skipped += value
-                    if bar is not None:
-                        rate = summary.items / max(time.perf_counter() - start, 1e-9)
-                        bar.update(task, advance=1, rate=f"{rate:.1f} frames/s")
+                    rate = summary.items / max(time.perf_counter() - start, 1e-9)
+                    bar.update(task, advance=1, rate=f"{rate:.1f} frames/s")
                     continue
                 if kind == "episode":
                     src, features, frames = value

@@ -24,7 +24,6 @@ marker, so that an export never writes into (or, with ``overwrite``, replaces ba
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import re
@@ -44,7 +43,14 @@ from rmdata.axes import matrix_to_quat_wxyz
 from rmdata.errors import ConfigError
 from rmdata.format import foxglove_msgs as fm
 from rmdata.format.durable import fsync_path, fsync_tree
-from rmdata.format.export import ExportSelection, ExportSummary, SourceEpisode, iter_selected, selected_files
+from rmdata.format.export import (
+    ExportSelection,
+    ExportSummary,
+    SourceEpisode,
+    iter_selected,
+    progress_bar,
+    selected_files,
+)
 from rmdata.records import Episode, GripperPose, Image, Part, Round, SceneInfo
 
 if TYPE_CHECKING:
@@ -372,16 +378,6 @@ def prepare_out(out: Path, kind: str) -> None:
         raise ConfigError(f"cannot create the export folder {out}: {e}") from None
 
 
-def _progress(enabled: bool) -> Any:
-    """The collectors' bar style (rmdata.collect.summary.progress_bar; format may not import collect)."""
-    if not enabled:
-        return contextlib.nullcontext(None)
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), transient=False)
-
-
 def export_rosbag(cfg: RosbagExportConfig) -> ExportSummary:
     """Export the selected episodes of ``cfg.selection.source``, one bag each, into ``cfg.out``.
 
@@ -409,16 +405,15 @@ def export_rosbag(cfg: RosbagExportConfig) -> ExportSummary:
         else:
             summary.episodes += 1
             summary.items += n
-        if bar is not None:
-            rate = summary.items / max(time.perf_counter() - start, 1e-9)
-            bar.update(task, advance=1, rate=f"{rate:.0f} msg/s")
+        rate = summary.items / max(time.perf_counter() - start, 1e-9)
+        bar.update(task, advance=1, rate=f"{rate:.0f} msg/s")
 
-    with _progress(cfg.progress) as bar, ThreadPoolExecutor(max_workers=max(1, cfg.workers)) as pool:
-        task = bar.add_task(cfg.kind, total=len(files), rate="") if bar is not None else None
+    with progress_bar(cfg.progress) as bar, ThreadPoolExecutor(max_workers=max(1, cfg.workers)) as pool:
+        task = bar.add_task(cfg.kind, total=len(files), rate="")
         # One file at a time through iter_selected, so that the bar moves over episodes the filters drop too.
         for path in files:
             srcs = list(iter_selected(cfg.selection, [path]))
-            if not srcs and bar is not None:
+            if not srcs:
                 bar.update(task, advance=1)
             for src in srcs:
                 pending.append(pool.submit(_export_one, cfg, src))

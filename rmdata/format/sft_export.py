@@ -59,7 +59,14 @@ from typing import Any
 from rmdata.action import parse_action
 from rmdata.errors import ActionParseError, ConfigError, EpisodeFormatError
 from rmdata.format.durable import fsync_path, fsync_tree
-from rmdata.format.export import ExportSelection, ExportSummary, SourceEpisode, iter_selected, selected_files
+from rmdata.format.export import (
+    ExportSelection,
+    ExportSummary,
+    SourceEpisode,
+    iter_selected,
+    progress_bar,
+    selected_files,
+)
 from rmdata.format.sft_layouts import LAYOUTS, ImageFile, Sample, Turn, write_json
 from rmdata.records import IMAGE_MARKER, Round
 from rmdata.version import __version__
@@ -351,14 +358,6 @@ class _Tally:
     unparsed_actions: int = 0
 
 
-def _progress(enabled: bool):
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                    console=Console(stderr=True), transient=True, disable=not enabled)
-
-
 def _build(cfg: SftExportConfig, folder: Path, counter: QwenTokenCounter | None) -> tuple[_Tally, list[int], dict]:
     """Write the whole export into ``folder``; returns the tally, the token counts and the manifest."""
     tally, tokens, episodes = _Tally(), [], []
@@ -366,8 +365,8 @@ def _build(cfg: SftExportConfig, folder: Path, counter: QwenTokenCounter | None)
     (folder / IMAGES_DIR).mkdir()
     writer = LAYOUTS[cfg.target](folder, cfg.out.name)
     files = selected_files(cfg.selection)
-    with _progress(cfg.progress) as bar:
-        task = bar.add_task(f"SFT export ({cfg.target})", total=len(files))
+    with progress_bar(cfg.progress) as bar:
+        task = bar.add_task(f"SFT export ({cfg.target})", total=len(files), rate="")
         for path in files:
             # One file at a time, so that the bar also moves past the episodes the selection filters out.
             for src in iter_selected(cfg.selection, [path]):

@@ -268,6 +268,8 @@ class ManiSkillSim(ExactBoxes):
         return ({n: np.array([i]) for n, i in self._part_ids().items()}, self._hand_seg_ids, arm)
 
     def _held_parts(self) -> set[str]:
+        if self._gripper_cmd > 0:  # commanded open (+1): nothing is held, and each contact query costs ~1 ms
+            return set()
         held = set()
         for name, attr in self.spec.parts.items():
             try:
