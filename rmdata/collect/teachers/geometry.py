@@ -21,6 +21,7 @@ LIFT_MAX = 0.40  # m, highest TCP goal of a lift
 NEAR_GAP = 0.005  # m left between two footprints when moving one object next to another
 NEAR_MAX = 0.055  # m: "near" never puts the centres farther apart than this
 GRASP_DEPTH = 0.03  # m the fingertips go below a tall part's top (the palm is ~3.4 cm above them)
+GRASP_FLOOR = 0.015  # m: the fingertips never go lower than this to grasp (they would scrape the table)
 # m: the gripper counts as over a part within this. Generous on purpose: once the gripper hangs over a part it hides
 # part of it from the camera, and the part's centre estimate shifts by a centimetre or more.
 ALIGN_XY = 0.02
@@ -59,11 +60,17 @@ def grasp_height(p: Part) -> tuple[float, str]:
         return max(0.008, r / 2), (f"the {p.name} is round: its diameter is about {2 * r:.3f} m, so its equator "
                                    f"is at z = {r:.3f}; the fingertips go below it, to z = {max(0.008, r / 2):.3f}")
     top = float(p.center[2] + height_of(p) / 2)
-    z = max(0.015, float(p.center[2]), top - GRASP_DEPTH)
-    if z > p.center[2] + 1e-9:
+    z = max(GRASP_FLOOR, float(p.center[2]), top - GRASP_DEPTH)
+    if z > p.center[2] + 1e-9 and z == top - GRASP_DEPTH:
         # The palm sits a few centimetres above the fingertips: on a tall part it would hit the top.
         return z, (f"the {p.name} is tall (top at {top:.3f}), and the palm is about {GRASP_DEPTH:.2f} m above the "
-                   f"fingertips, so the fingertips go {GRASP_DEPTH:.2f} m below its top: z = {z:.3f}")
+                   f"fingertips, so the fingertips go {GRASP_DEPTH:.2f} m below its top: {top:.3f} - "
+                   f"{GRASP_DEPTH:.2f} = {z:.3f}")
+    if z > p.center[2] + 1e-9:
+        # A low part: its centre is nearer the table than the fingertips may go (the explanation says which bound
+        # set the height, so that its arithmetic is the ACTION's).
+        return z, (f"the {p.name}'s centre is low (z = {p.center[2]:.3f}), and the fingertips stay {GRASP_FLOOR:.3f} "
+                   f"m above the table so that they do not scrape it: z = {z:.3f}")
     return z, f"the grasp height is the {p.name}'s centre, z = {z:.3f}"
 
 

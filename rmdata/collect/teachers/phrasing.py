@@ -45,7 +45,7 @@ PHRASES: dict[str, tuple[str, ...]] = {
     ),
     "rests": (
         "Since the {part} rests on the table (z = 0), its top is at about {top:.3f} m; {why}.",
-        "The {part} stands on the table (z = 0), so its top is at about {top:.3f} m; {why}.",
+        "The {part} sits on the table (z = 0), so its top is at about {top:.3f} m; {why}.",
         "Resting on the table (z = 0), the {part} reaches up to about z = {top:.3f}; {why}.",
     ),
     "above": (
