@@ -61,6 +61,7 @@ UNREACHABLE_FEEDBACK = "The last move did not reach its target"  # how the loop'
 DONE_CLAIM = "is already where the task wants it"  # how an answer says the part needs no more moving
 GRASP_ALIGN_XY = 0.015  # m: the gripper counts as over a part to grasp within this (the annotator says 2 cm is off)
 REPLACE_CLAIM = "place it closer to the centre"  # how an answer sets out to place a misplaced part again
+FIXED_CLAIM = "so its orientation is fixed here"  # how an answer says the gripper cannot turn
 _TASK_RE = re.compile(r"The task:\s*(.+?)\.?\s*$", re.M)
 
 
@@ -105,6 +106,7 @@ class ScriptedTeacher:
                     claimed_done=any(DONE_CLAIM in a for a in answers),
                     replacing=any(REPLACE_CLAIM in a for a in answers),
                     told_off=any(hint_kind(m.hint) == "off_xy" for m in users),
+                    orientation_fixed=any(FIXED_CLAIM in a for a in answers),
                     unreachable=tuple(_unreachable_actions(conversation)), first=len(users) == 1)
         # The phrasing follows from the episode's first prompt (its scene, so its seed) and nothing else: an episode
         # speaks alike in every turn, on a resume, and through a server that knows no episode seeds.
@@ -140,6 +142,7 @@ class Turn:
     claimed_done: bool = False  # an earlier answer said the part already lay where the task wants it
     replacing: bool = False  # an earlier answer set out to pick the part up again and place it more precisely
     told_off: bool = False  # a hint of this episode said the gripper was off in x or y
+    orientation_fixed: bool = False  # an earlier answer found the gripper cannot turn (MetaWorld's fixed hand)
 
 
 def _last_action(conversation: Conversation) -> GoalPose | None:
@@ -354,7 +357,11 @@ class _Solver:
             # The last move asked for this grasp axis and the gripper still has its old one: it cannot turn (an arm
             # whose gripper orientation is fixed). Asking again would never end; grasp with the orientation it has.
             kept, kept_why = True, (f"the last move asked for the binormal {vec_text(last.binormal)} and the gripper "
-                                    f"kept {vec_text(g.binormal)}, so its orientation is fixed here; I grasp with it")
+                                    f"kept {vec_text(g.binormal)}, {FIXED_CLAIM}; I grasp with it")
+        elif not kept and self.turn.orientation_fixed:
+            # Found out earlier in the episode: asking for the turn again would only cost a round.
+            kept, kept_why = True, (f"an earlier move showed that the gripper keeps its binormal "
+                                    f"{vec_text(g.binormal)}, {FIXED_CLAIM}; I grasp with it")
         # Once told it is off in x or y, it centres within half the usual tolerance for the rest of the episode:
         # "I aim at that" is then what it does, and the next round does not undo it.
         align = 0.5 * ALIGN_XY if self.turn.told_off else GRASP_ALIGN_XY

@@ -193,3 +193,20 @@ def test_low_over_the_part_with_the_fingers_to_turn_it_rises_before_turning():
     high = scene([carrot, plate], gripper=(0.1, -0.1, 0.108), binormal=(1.0, 0.0, 0.0))
     b = ask("put the carrot on the plate", high)  # from up there it turns while it lowers
     assert b.position[2] < 0.03 and abs(b.binormal @ carrot.longitudinal) < 1e-2
+
+
+def test_once_it_found_the_orientation_fixed_it_does_not_ask_for_the_turn_again():
+    from rmdata.collect.teachers.oracle import FIXED_CLAIM
+
+    cube = box("green cube", [0.03, 0.57, 0.02], [0.04, 0.04, 0.04], yaw=0.45)
+    blue = box("blue cube", [-0.1, 0.74, 0.02], [0.04, 0.04, 0.04])
+    at = scene([cube, blue], gripper=(0.03, 0.57, 0.02), binormal=(0.0, 1.0, 0.0))  # 26 degrees off the grasp axis
+    first = Message("user", first_prompt(at, "stack the green cube on top of the blue cube"))
+    turned = parse_action(ScriptedTeacher().respond(Conversation((first,))))
+    assert turned.gripper == 0 and not np.allclose(turned.binormal, [0, 1, 0], atol=1e-2)  # it turns first
+    earlier = f"<think>... {FIXED_CLAIM}; I grasp with it.</think><answer>ACTION: np.array([0.03, 0.57, 0.05, 0, " \
+              "0, -1, 0, 1, 0, 0])</answer>"
+    msgs = (first, Message("assistant", earlier), Message("user", round_prompt(at)))
+    text = ScriptedTeacher().respond(Conversation(msgs))
+    closed = parse_action(text)
+    assert closed.gripper == 1 and np.allclose(closed.binormal, [0, 1, 0], atol=1e-3) and FIXED_CLAIM in text
