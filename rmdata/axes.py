@@ -9,7 +9,9 @@ of a cube's top and front faces holds those points inside it, not on its faces: 
 their volumes are nearly equal. Round parts (a ball, an apple) show the camera about half their surface, so the box of
 the points is half as deep: when the points lie on an upright ellipsoid far closer than on any box's faces, the
 ellipsoid's box is taken instead (``ELLIPSOID_GAIN``); for an elongated part, when they lie on a circle across its
-length (a lying carrot, a can), the box across it is the circle's (``CYLINDER_GAIN``).
+length (a lying carrot, a can), the box across it is the circle's (``CYLINDER_GAIN``), and a rounded end whose pole
+the camera cannot see (the far cap of a capsule seen along its length) is completed from its cap's sphere
+(``_cap_end``).
 
 Axis convention, for every box: longitudinal = the axis of the largest extent, normal = the smallest, binormal =
 longitudinal x normal, size = (l, w, h) along longitudinal, binormal and normal. Extents within ``TIE_RATIO`` of each
@@ -61,6 +63,13 @@ ELLIPSOID_MIN_POINTS = 40  # 5 per unknown of the fit: fewer points fit some qua
 # The same for an elongated part with a round cross-section (a lying carrot, a can): a circle fit to the points of
 # its middle, across its longest axis (measured: capsules and cans 0.04-0.18; boxes and bars above 0.3).
 CYLINDER_GAIN = 0.25
+# A rounded end's points lie on its sphere within this share of the radius (a simulated camera's lying carrot: 1-3 %
+# of 14 mm, with depth in whole millimetres; a flat end's disc is far off any sphere).
+CAP_FIT = 0.05
+CAP_MIN_POINTS = 10
+CAP_SPAN = 0.3
+CAP_VS_SIDE = 0.5
+CAP_MIN_BEYOND = 5  # points on the hemisphere itself, beyond its centre
 UP = np.array([0.0, 0.0, 1.0])
 
 
@@ -218,24 +227,46 @@ def _round_section(centered: np.ndarray, box: _Box) -> tuple[np.ndarray, np.ndar
     dist = float(np.median(np.abs(np.hypot(a - ca, b - cb) - r)))
     lo, hi = box.lo[o], box.hi[o]
     side = float(np.median(np.minimum.reduce([a - lo[0], hi[0] - a, b - lo[1], hi[1] - b])))
-    lo_k, hi_k = box.lo[k], box.hi[k]
     rho = np.hypot(local[:, o[0]] - ca, local[:, o[1]] - cb)
+    lo_k, hi_k = box.lo[k], box.hi[k]
     for sgn in (-1.0, 1.0):
-        # A rounded end (a capsule's cap) whose pole the camera cannot see: its points nearer to the axis than the
-        # side (rho < 0.9 r) put the cap's centre, one radius inside the end, at one place; a flat end's do not.
-        cap = (sgn * (local[:, k] - (lo_k + hi_k) / 2) > 0.3 * box.ext[k]) & (rho < 0.9 * r)
-        if cap.sum() >= 10:
-            centre = local[cap, k] - sgn * np.sqrt(r * r - rho[cap] ** 2)
-            if np.median(np.abs(centre - np.median(centre))) < 0.05 * r:
-                end = float(np.median(centre)) + sgn * r
-                if sgn > 0:
-                    hi_k = min(max(hi_k, end), box.hi[k] + r)
-                else:
-                    lo_k = max(min(lo_k, end), box.lo[k] - r)
+        end = _cap_end(local[:, k], rho, r, sgn, hi_k if sgn > 0 else lo_k, box.ext[k])
+        if end is not None:
+            hi_k, lo_k = (end, lo_k) if sgn > 0 else (hi_k, end)
     offset, ext = (box.lo + box.hi) / 2, box.ext.copy()
     offset[o], ext[o] = (ca, cb), 2 * r
     offset[k], ext[k] = (lo_k + hi_k) / 2, hi_k - lo_k
     return offset, ext, dist, side
+
+
+def _cap_end(s: np.ndarray, rho: np.ndarray, r: float, sgn: float, seen: float, length: float) -> float | None:
+    """Where a rounded end (a capsule's hemispherical cap of radius ``r``) really ends, when the camera cannot see its
+    pole: looking along a lying capsule, the far cap shows only its top, up to the silhouette, and the seen length
+    falls short by up to a radius. ``s``, ``rho``: the points' coordinate along the axis and distance from it;
+    ``sgn``, which end; ``seen``, the last seen coordinate there. The cap's centre (on the axis, one radius inside
+    the end) is the one on whose sphere the end's points lie (median distance, a 1-D search); None for an end that is
+    no such cap (a can's flat end, a box's corner) or whose pole shows already."""
+    cap = sgn * (s - (seen - sgn * length / 2)) > 0.3 * length  # the last 20 % of the length
+    if cap.sum() < CAP_MIN_POINTS:
+        return None
+    sc, rc = s[cap], rho[cap]
+    grid = seen - sgn * r + sgn * np.linspace(-0.3 * r, 0.9 * r, 121)
+    d = sgn * (sc[None, :] - grid[:, None])  # axial distance beyond each candidate centre
+    beyond = d > 0  # on the hemisphere, not the side, if this were the centre
+    res = np.abs(np.hypot(d, rc[None, :]) - r)
+    side = np.abs(rc - r)
+    cost = np.full(len(grid), np.inf)
+    # A candidate needs points well over its cap (near the centre, the sphere and the side are one surface: a can's
+    # side would pass), and they must lie on the sphere clearly better than on the side continued.
+    for i in np.flatnonzero(((d > CAP_SPAN * r) & beyond).sum(axis=1) >= CAP_MIN_BEYOND):
+        sphere = float(np.median(res[i, beyond[i]]))
+        if sphere < CAP_VS_SIDE * float(np.median(side[beyond[i]])):
+            cost[i] = sphere
+    i = int(np.argmin(cost))
+    if not cost[i] < CAP_FIT * r:
+        return None
+    end = float(grid[i] + sgn * r)
+    return end if sgn * (end - seen) > 0 else None
 
 
 def _matching(frame: np.ndarray, prior: Part) -> list[int] | None:

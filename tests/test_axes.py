@@ -463,6 +463,38 @@ def test_a_lying_capsule_keeps_its_box(seed):
     assert p.normal @ [0, 0, 1] > 0.99
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_a_capsule_seen_along_its_length_gets_its_far_cap(seed):
+    """Looking along a lying capsule, the far cap shows only its top: the pole, where the length ends, is hidden and
+    the seen length falls short by a third of a radius or more. The cap's sphere puts the end back."""
+    rng = np.random.default_rng(seed)
+    psi = rng.uniform(-90, 90)
+    Q = yaw(psi)
+    view = view_from(psi + rng.choice([0.0, 180.0]) + rng.uniform(-25, 25), rng.uniform(35, 50))
+    pts = seen_capsule(0.084, 0.014, Q, [0.0, 0.1, 0.014], view, rng)
+    pts += rng.normal(0.0, 3e-4, size=(len(pts), 1)) * view  # depth noise along the ray
+    seen = np.ptp(pts @ Q[:, 0])
+    assert seen < 0.112 - 0.003  # the far pole is not among the points
+    p = part_from_points("carrot", pts)
+    assert p.size[0] == pytest.approx(0.112, abs=0.0015)
+    np.testing.assert_allclose(p.center, [0.0, 0.1, 0.014], atol=0.0015)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_lying_can_seen_along_its_length_is_not_stretched(seed):
+    """A flat end is no cap: seen along its length, a lying cylinder keeps the length its points show."""
+    rng = np.random.default_rng(seed)
+    psi = rng.uniform(-90, 90)
+    Q = yaw(psi)
+    view = view_from(psi + rng.uniform(-25, 25), rng.uniform(35, 50))
+    local = cylinder_surface(0.11, 0.014, 6000, rng)
+    normal = np.where(np.abs(np.abs(local[:, :1]) - 0.055) < 1e-12, np.sign(local[:, :1]) * [1.0, 0, 0],
+                      local * [0.0, 1.0, 1.0])
+    pts = local[(normal @ Q.T) @ view > 0][:800] @ Q.T + [0.0, 0.1, 0.014]
+    p = part_from_points("can", pts)
+    assert p.size[0] == pytest.approx(0.11, abs=0.0015)
+
+
 # --------------------------------------------------------------------------------------------------------------------
 # Tracking: last round's part (``prior``) keeps the choice among symmetry-equivalent axes and signs; a real turn is
 # followed.
