@@ -215,18 +215,16 @@ def test_sft_trainer_trains_two_steps_on_the_trl_export(export, tmp_path):
     """SFTTrainer (CPU, 2 steps) on the TRL exports and the tiny random Qwen2.5-VL, whose template carries
     {% generation %} markers.
 
-    The dialogue export with assistant_only_loss: TRL 1.16 refuses it for image datasets below transformers 5.18
-    (5.5.4's processor builds the assistant mask before expanding the image tokens, so the mask falls on image pads,
-    not on the answers); the refusal is asserted so that a stack with transformers >= 5.18 runs the full check
-    instead. The per-round export as prompt-completion (what TRL honours on this stack): two steps with a finite
-    loss, and the loss falls on exactly the sample's last answer."""
-    import transformers
+    The dialogue export with assistant_only_loss: the loss falls on exactly the answers (each with its <|im_end|>),
+    not on the prompt, the image pads or the user turns; with --mask-mistakes and ``honour_loss_flags``, on exactly
+    the answers that are no recorded mistake. The per-round export as prompt-completion: the loss falls on exactly
+    the sample's last answer. Each trains two steps with a finite loss."""
     from datasets import load_from_disk
-    from packaging.version import Version
     from transformers import AutoModelForImageTextToText, AutoProcessor
     from trl import SFTConfig, SFTTrainer
     from trl.chat_template_utils import has_generation_markers
 
+    from rmdata.format.trl_loss import honour_loss_flags
     from rmdata.testing.tiny_qwen import build_tiny_qwen25vl
 
     ckpt = build_tiny_qwen25vl(tmp_path / "tiny")
@@ -237,20 +235,30 @@ def test_sft_trainer_trains_two_steps_on_the_trl_export(export, tmp_path):
     def args(**kw) -> SFTConfig:
         return SFTConfig(output_dir=str(tmp_path / "run"), max_steps=2, per_device_train_batch_size=1,
                          save_strategy="no", report_to="none", use_cpu=True, logging_steps=1, learning_rate=1e-3,
-                         dataloader_num_workers=0, gradient_checkpointing=False, bf16=False, **kw)
+                         dataloader_num_workers=0, activation_checkpointing=False, bf16=False, **kw)
 
     out, _ = export("trl", samples="dialogue")
     dialogue = load_from_disk(str(out / "dataset"))
-    if Version(transformers.__version__) < Version("5.18.0.dev0"):
-        with pytest.raises(ValueError, match="transformers>=5.18"):
-            SFTTrainer(model=model, args=args(assistant_only_loss=True), train_dataset=dialogue,
-                       processing_class=processor)
+    trainer = SFTTrainer(model=model, args=args(assistant_only_loss=True), train_dataset=dialogue,
+                         processing_class=processor)
+    answers = [_text(m["content"]) for m in dialogue[0]["messages"] if m["role"] == "assistant"]
+    assert _labelled(trainer, dialogue[0]) == "".join(a + "<|im_end|>" for a in answers)
+    _two_steps(trainer)
+
+    masked_out, _ = export("trl", samples="dialogue", mask_mistakes=True)
+    masked = load_from_disk(str(masked_out / "dataset"))
+    trainer = SFTTrainer(model=model, args=args(assistant_only_loss=True, remove_unused_columns=False),
+                         train_dataset=masked, processing_class=processor)
+    honour_loss_flags(trainer)
+    for row in masked:
+        kept = [_text(m["content"]) for m, f in zip(row["messages"], row[LOSS_KEY], strict=True) if f]
+        every = sum(m["role"] == "assistant" for m in row["messages"])
+        if 0 < len(kept) < every:  # an episode with a mistake: the loss skips exactly that answer
+            assert _labelled(trainer, row) == "".join(a + "<|im_end|>" for a in kept)
+            break
     else:
-        trainer = SFTTrainer(model=model, args=args(assistant_only_loss=True), train_dataset=dialogue,
-                             processing_class=processor)
-        answers = [_text(m["content"]) for m in dialogue[0]["messages"] if m["role"] == "assistant"]
-        assert _labelled(trainer, dialogue[0]) == "".join(a + "<|im_end|>" for a in answers)
-        _two_steps(trainer)
+        pytest.fail("no exported dialogue has both a mistake and a good answer")
+    _two_steps(trainer)
 
     rounds, _ = export("trl", samples="round")
     pc = trl_prompt_completion(load_from_disk(str(rounds / "dataset")))
