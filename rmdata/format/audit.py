@@ -27,6 +27,8 @@ listed and skipped. The thresholds are ``AuditConfig`` fields. The checks, by ke
 - ``mistake_named``: of the rounds with a recorded teacher mistake and a round after them, the share whose next
   hint names that mistake (``MISTAKE_HINT``). Threshold ≥ 90 %.
 - ``praise_after_mistake``: mistakes answered by generic praise. Threshold 0. ``unhinted_mistakes``: by no hint. INFO.
+- ``hint_taken_up``: share of hinted rounds whose answer (as collected, before folding) quotes the hint or speaks of
+  it (``audit_text.takes_up_hint``): the teacher read it. Threshold ≥ 90 %.
 - ``repeat_after_failure``: unreached rounds followed by the same ACTION (1 mm, same gripper). Threshold 0.
 - ``templates``: the reasoning of every folded assistant turn cut into sentences, numbers as ``#`` and vectors as
   ``[#]``: distinct templates per sentence, and how many templates make up half of all sentences. WARN when the
@@ -38,7 +40,6 @@ Per task the report also counts episodes, rounds, the success share and the roun
 from __future__ import annotations
 
 import json
-import re
 from collections import Counter, defaultdict
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -51,6 +52,7 @@ import numpy as np
 
 from rmdata.axes import direction_angle_deg
 from rmdata.errors import ConfigError, EpisodeFormatError
+from rmdata.format.audit_text import format_problem, reasoning_of, refers_to_image, sentence_templates, takes_up_hint
 from rmdata.reasoning import GENERIC_KINDS, MISTAKE_HINT, hint_kind, stated_target
 from rmdata.records import Episode, GoalPose, Part, Round
 
@@ -88,6 +90,7 @@ class AuditConfig:
     size_jump_m: float = 0.005
     size_jump_max_share: float = 0.05
     generic_hint_max_share: float = 0.20
+    hint_taken_up_min_share: float = 0.90
     mistake_named_min_share: float = 0.90
     praise_after_mistake_max: int = 0
     repeat_position_m: float = 0.001
@@ -172,44 +175,6 @@ class AuditReport:
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2, ensure_ascii=False)
-
-
-# ------------------------------------------------------------------------------------------------ turn text
-_FORMAT_RE = re.compile(r"\s*<think>(?:(?!</?think>).)*</think>\s*<answer>(?:(?!</?answer>).)*</answer>\s*", re.S)
-_THINK_RE = re.compile(r"<think>(.*?)</think>", re.S)
-_ANSWER_RE = re.compile(r"<answer>.*?(?:</answer>|\Z)", re.S)
-_ACTION_LINE_RE = re.compile(r"^\s*ACTION:.*$", re.M)
-_NUM = r"(?<![A-Za-z_])[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
-_VEC_RE = re.compile(rf"\[\s*{_NUM}(?:\s*,\s*{_NUM})*\s*\]")
-_NUM_RE = re.compile(_NUM)
-_SENTENCE_END_RE = re.compile(r"(?<=[.!?])\s+|\n+")
-_IMAGE_RE = re.compile(r"\bimages?\b|\bpictures?\b|\bphoto\b|\bi can see\b|\bcamera\b|\b(?:in)?visible\b|\bhidden\b"
-                       r"|\boccluded\b|\bocclusion\b", re.I)
-
-
-def format_problem(text: str) -> str | None:
-    """What keeps an assistant turn from the base prompt's ``<think>…</think>`` then ``<answer>…</answer>``, or None."""
-    if _FORMAT_RE.fullmatch(text):
-        return None
-    for tag in ("think", "answer"):
-        if f"<{tag}>" not in text:
-            return f"no <{tag}> block"
-        if f"</{tag}>" not in text:
-            return f"<{tag}> is never closed"
-    return "text outside, or a repeated or misordered block"
-
-
-def reasoning_of(text: str) -> str:
-    """The reasoning of a turn: inside ``<think>``; for a turn without one, the text less its answer and ACTION."""
-    m = _THINK_RE.search(text)
-    return m.group(1) if m else _ACTION_LINE_RE.sub("", _ANSWER_RE.sub("", text))
-
-
-def sentence_templates(reasoning: str) -> list[str]:
-    """Sentences with vectors as ``[#]`` and numbers as ``#``, lower-cased; words (part names) are kept."""
-    found = (" ".join(_NUM_RE.sub("#", _VEC_RE.sub("[#]", s)).lower().split())
-             for s in _SENTENCE_END_RE.split(reasoning))
-    return [t for t in found if t]
 
 
 # ------------------------------------------------------------------------------------------------ reading
@@ -309,7 +274,7 @@ class _Tally:
             self.n["turns"] += 1
             reasoning = reasoning_of(m.text)
             self.templates.update(sentence_templates(reasoning))
-            self.n["image_turns"] += bool(_IMAGE_RE.search(reasoning))
+            self.n["image_turns"] += refers_to_image(reasoning)
 
     def _round(self, r: Round, where: str) -> None:
         cfg, a = self.cfg, r.action
@@ -318,6 +283,9 @@ class _Tally:
             self.hint_kinds[kind] += 1
             if kind in GENERIC_KINDS:
                 self.flag("generic_hint", f"{where}: {r.hint!r}")
+            self.n["hinted"] += 1
+            if not takes_up_hint(r.assistant_text, r.hint):
+                self.flag("hint_ignored", f"{where}: {r.hint!r}")
         if a is None:
             return
         self.n["actions"] += 1
@@ -479,6 +447,8 @@ def _rows(t: _Tally, files: int, unreadable: list[FileProblem]) -> list[CheckRow
                    at_most=cfg.size_jump_max_share, why_na="no part stays put between two rounds", flag="size_jump"),
         _hint_row(t),
         *_mistake_rows(t),
+        _share_row(t, "hint_taken_up", "hinted turns that take up the hint", n["hinted"] - n["hint_ignored"],
+                   n["hinted"], at_least=cfg.hint_taken_up_min_share, why_na="no hints", flag="hint_ignored"),
         _count_row(t, "repeat_after_failure", "same ACTION after a failed one", "repeat", n["failures"],
                    "unreached rounds", cfg.repeat_max, "no unreached round is followed by another"),
         _template_row(t),

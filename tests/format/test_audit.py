@@ -25,6 +25,7 @@ from rmdata.format.audit import (
     sentence_templates,
     strict_format_problems,
 )
+from rmdata.format.audit_text import takes_up_hint
 from rmdata.format.store import FAILED_DIR, write_episode
 from rmdata.reasoning import target_line
 from rmdata.records import IMAGE_MARKER, Episode, GoalPose, GripperPose, Message, Outcome
@@ -36,13 +37,15 @@ DOWN = [0.0, 0.0, -1.0]
 ACROSS_HANDLE = [S, -S, 0.0]  # perpendicular to make_scene's handle, whose longitudinal axis is (x + y) / sqrt2
 ALONG_HANDLE = [S, S, 0.0]
 CHECKS = ["files", "format", "target", "below_table", "grasp_axis", "standalone", "axis_jumps", "size_jumps",
-          "generic_hints", "mistake_named", "praise_after_mistake", "unhinted_mistakes", "repeat_after_failure",
-          "templates", "image_mentions"]
+          "generic_hints", "mistake_named", "praise_after_mistake", "unhinted_mistakes", "hint_taken_up",
+          "repeat_after_failure", "templates", "image_mentions"]
 
 
-def answer(action: GoalPose, stated_position=None) -> str:
+def answer(action: GoalPose, stated_position=None, hint: str | None = None) -> str:
+    """A faithful answer; one that opens a hinted round quotes its hint."""
     p = action.position if stated_position is None else stated_position
-    think = "\n".join(["Scene analysis: the task is to pick up the part.",
+    think = "\n".join([*([f'The hint says: "{hint}"'] if hint else []),
+                       "Scene analysis: the task is to pick up the part.",
                        "The gripper points down, so the part can be taken from above.",
                        target_line(p, action.longitudinal, action.binormal, action.gripper)])
     return f"<think>\n{think}\n</think>\n<answer>\nACTION: np.array([...])\n</answer>"
@@ -71,7 +74,7 @@ def clean_episode(episode_id: str = "ep_000001", part: str = "mug/handle", task:
         action = GoalPose(position, DOWN, binormal, grip)
         rounds.append(replace(
             r, scene=replace(scene, gripper=gripper), hint=hints.get(r.index), action=action, parse_error=None,
-            feedback=None, assistant_text=answer(action),
+            feedback=None, assistant_text=answer(action, hint=hints.get(r.index)),
             outcome=Outcome("reached", 0.001, 0.5, 40, bool(grip), r.index == 3)))
         gripper = GripperPose(position, DOWN, binormal, closed=bool(grip), opening=0.0 if grip else 0.08)
     return rebuild(base, rounds)
@@ -81,8 +84,8 @@ def with_round(ep: Episode, i: int, **changes) -> Episode:
     """``ep`` with round ``i`` changed; a new action gets a faithful answer unless the change gives one."""
     rounds = list(ep.rounds)
     r = replace(rounds[i], **changes)
-    if "action" in changes and "assistant_text" not in changes:
-        r = replace(r, assistant_text=answer(r.action))
+    if ("action" in changes or "hint" in changes) and "assistant_text" not in changes:
+        r = replace(r, assistant_text=answer(r.action, hint=r.hint))
     rounds[i] = r
     return rebuild(ep, rounds)
 
@@ -113,7 +116,7 @@ def test_a_clean_dataset_passes_every_check_that_applies(tmp_path):
     assert [c.key for c in report.checks] == CHECKS
     assert warned(report) == set(), report.to_json()
     for key in ("files", "format", "target", "below_table", "grasp_axis", "standalone", "axis_jumps", "size_jumps",
-                "generic_hints"):
+                "generic_hints", "hint_taken_up"):
         assert report.check(key).verdict == PASS, report.check(key)
     for key in ("mistake_named", "praise_after_mistake", "unhinted_mistakes", "repeat_after_failure"):
         assert report.check(key).verdict == NA, report.check(key)
@@ -143,7 +146,8 @@ def _missing_think(ep):
 
 def _target_off(ep):
     a = ep.rounds[1].action
-    return with_round(ep, 1, assistant_text=answer(a, stated_position=a.position + [0.003, 0.0, 0.0]))
+    return with_round(ep, 1, assistant_text=answer(a, stated_position=a.position + [0.003, 0.0, 0.0],
+                                                    hint=ep.rounds[1].hint))
 
 
 def _below_table(ep):
@@ -189,6 +193,10 @@ def _praise_after_mistake(ep):
     return with_round(ep, 2, hint="We are doing good, continue.")
 
 
+def _hint_ignored(ep):
+    return with_round(ep, 1, assistant_text=answer(ep.rounds[1].action))  # the same answer, as if unhinted
+
+
 def _repeat_after_unreachable(ep):
     ep = with_round(ep, 1, outcome=replace(ep.rounds[1].outcome, status="unreachable", success=False))
     return with_round(ep, 2, action=ep.rounds[1].action)
@@ -206,6 +214,7 @@ def _repeat_after_unreachable(ep):
     # The praise is also one of only three hints in the two episodes: a third of all hints are generic.
     (_praise_after_mistake, {"mistake_named", "praise_after_mistake", "generic_hints"}),
     (_repeat_after_unreachable, {"repeat_after_failure"}),
+    (_hint_ignored, {"hint_taken_up"}),
 ], ids=lambda x: getattr(x, "__name__", "")[1:] if callable(x) else "")
 def test_each_check_flags_its_violation(tmp_path, make, expected):
     report = audit(dataset(tmp_path, clean_episode(), make(clean_episode())))
@@ -232,9 +241,11 @@ def test_the_flagged_values_are_measured(tmp_path):
 
 def test_a_target_within_rounding_agrees_and_a_wrong_gripper_does_not(tmp_path):
     a = clean_episode().rounds[1].action
-    close_enough = with_round(clean_episode(), 1, assistant_text=answer(a, stated_position=a.position + 0.0014))
+    hint = clean_episode().rounds[1].hint
+    close_enough = with_round(clean_episode(), 1, assistant_text=answer(a, stated_position=a.position + 0.0014,
+                                                                        hint=hint))
     assert warned(audit(dataset(tmp_path, close_enough))) == set()
-    wrong_grip = with_round(clean_episode(), 1, assistant_text=answer(replace(a, gripper=1)))
+    wrong_grip = with_round(clean_episode(), 1, assistant_text=answer(replace(a, gripper=1), hint=hint))
     report = audit(dataset(tmp_path, wrong_grip, name="grip"))
     assert warned(report) == {"target"} and "gripper differs" in report.check("target").examples[0]
 
@@ -279,8 +290,9 @@ def test_the_templates_warn_when_few_cover_most_sentences(tmp_path):
     report = audit(dataset(tmp_path, clean_episode()), template_min_sentences=10)
     t = report.check("templates")
     assert t.verdict == WARN and t.measured == 1.0
-    # Three sentences in each of four turns, plus the one hint; the target lines differ only in the gripper word.
-    assert t.counts["sentences"] == 13 and t.counts["templates"] == 5 and t.counts["half_cover"] == 2
+    # Three sentences in each of four turns, plus the one hint folded in and its quote in the answer; the target
+    # lines differ only in the gripper word.
+    assert t.counts["sentences"] == 14 and t.counts["templates"] == 6 and t.counts["half_cover"] == 2
 
 
 def test_text_helpers():
@@ -291,6 +303,11 @@ def test_text_helpers():
     assert format_problem("<think>a<answer>b</answer>") == "<think> is never closed"
     assert sentence_templates("The red cube is at [0.100, -0.2, 3e-3]. Move 0.05 m up!\nDone") == \
         ["the red cube is at [#].", "move # m up!", "done"]
+    hint = "You are 3.5 cm off in y."
+    assert takes_up_hint('<think>\nThe hint says: "You are 3.5 cm  off in y."\n</think><answer>x</answer>', hint)
+    assert takes_up_hint("<think>As you said, I move 3.5 cm in y.</think><answer>x</answer>", hint)
+    assert not takes_up_hint("<think>The cube is at [0, 0, 0].</think><answer>x</answer>", hint)
+    assert not takes_up_hint("<think>I ignore it.</think><answer>You are 3.5 cm off in y.</answer>", hint)
 
 
 # ------------------------------------------------------------------------------------------------ command line

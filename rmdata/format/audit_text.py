@@ -1,0 +1,60 @@
+"""How ``rmdata audit`` reads the text of an assistant turn: the base prompt's format, the reasoning inside
+``<think>``, its sentences as templates, and the words that say a turn refers to the image or takes up a hint."""
+
+from __future__ import annotations
+
+import re
+
+_FORMAT_RE = re.compile(r"\s*<think>(?:(?!</?think>).)*</think>\s*<answer>(?:(?!</?answer>).)*</answer>\s*", re.S)
+_THINK_RE = re.compile(r"<think>(.*?)</think>", re.S)
+_ANSWER_RE = re.compile(r"<answer>.*?(?:</answer>|\Z)", re.S)
+_ACTION_LINE_RE = re.compile(r"^\s*ACTION:.*$", re.M)
+_NUM = r"(?<![A-Za-z_])[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_VEC_RE = re.compile(rf"\[\s*{_NUM}(?:\s*,\s*{_NUM})*\s*\]")
+_NUM_RE = re.compile(_NUM)
+_SENTENCE_END_RE = re.compile(r"(?<=[.!?])\s+|\n+")
+_IMAGE_RE = re.compile(r"\bimages?\b|\bpictures?\b|\bphoto\b|\bi can see\b|\bcamera\b|\b(?:in)?visible\b|\bhidden\b"
+                       r"|\boccluded\b|\bocclusion\b", re.I)
+
+
+def format_problem(text: str) -> str | None:
+    """What keeps an assistant turn from the base prompt's ``<think>…</think>`` then ``<answer>…</answer>``, or None."""
+    if _FORMAT_RE.fullmatch(text):
+        return None
+    for tag in ("think", "answer"):
+        if f"<{tag}>" not in text:
+            return f"no <{tag}> block"
+        if f"</{tag}>" not in text:
+            return f"<{tag}> is never closed"
+    return "text outside, or a repeated or misordered block"
+
+
+def reasoning_of(text: str) -> str:
+    """The reasoning of a turn: inside ``<think>``; for a turn without one, the text less its answer and ACTION."""
+    m = _THINK_RE.search(text)
+    return m.group(1) if m else _ACTION_LINE_RE.sub("", _ANSWER_RE.sub("", text))
+
+
+def sentence_templates(reasoning: str) -> list[str]:
+    """Sentences with vectors as ``[#]`` and numbers as ``#``, lower-cased; words (part names) are kept."""
+    found = (" ".join(_NUM_RE.sub("#", _VEC_RE.sub("[#]", s)).lower().split())
+             for s in _SENTENCE_END_RE.split(reasoning))
+    return [t for t in found if t]
+
+
+# A turn takes up its hint when it quotes it or speaks of it (the scripted oracle: 'The hint says: "..."').
+_HINT_REPLY_RE = re.compile(r"\bhints?\b|\byou (?:said|say|told|pointed out)\b|\bas (?:you|told)\b", re.I)
+
+
+def refers_to_image(reasoning: str) -> bool:
+    return bool(_IMAGE_RE.search(reasoning))
+
+
+def takes_up_hint(answer: str, hint: str) -> bool:
+    """Whether a collected (unfolded) answer reacts to the hint that opened its round: it quotes the hint or speaks
+    of it. The folded turn holds the hint itself, so it cannot tell."""
+    reasoning = reasoning_of(answer)
+    return " ".join(hint.split()) in " ".join(reasoning.split()) or bool(_HINT_REPLY_RE.search(reasoning))
+
+
+__all__ = ["format_problem", "reasoning_of", "refers_to_image", "sentence_templates", "takes_up_hint"]
