@@ -19,6 +19,20 @@ if TYPE_CHECKING:
 
 EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
 
+EVAL_HELP = """\
+Evaluate a policy on its own (no hints) over the paper's tasks; every episode is kept, successes and failures, under
+RUN/episodes/<task>[_view<V>]/. RUN/results.json and results.csv give per task (and view) the success rate with
+its Wilson 95 % interval, mean rounds and seconds, and the shares of rounds whose answer did not parse or whose goal
+was unreachable. Seeds SEED..SEED+EPISODES-1 in every cell, so two policies meet the same initial states; a rerun
+into RUN runs only the seeds it lacks. The paper-shaped tables are printed and written as RUN/report.md, .csv and
+.png.
+
+  rmdata eval --policy scripted --tasks simpler --episodes 20 --out runs/oracle
+  rmdata eval --policy openai --policy-url http://127.0.0.1:8000/v1 --policy-model qwen --tasks metaworld \\
+      --view 1,2 --episodes 30 --out runs/qwen
+  rmdata eval report runs/oracle runs/qwen [--paper] [--out DIR]     the runs side by side, one row each
+"""
+
 AUDIT_HELP = """\
 A data-quality report over the episodes of a dataset folder. Each check is a row with the value it measured, its
 threshold and a verdict: PASS, WARN, INFO (informs only) or n/a (nothing to measure). Exit code 0 when no row
@@ -72,6 +86,41 @@ def _collect(args: argparse.Namespace) -> int:
     summary = run_collect(cfg)
     print(format_summary(summary))
     return EXIT_OK
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from rmdata.train.report import write_report
+
+    if args.action == "report":
+        if not args.runs:
+            print("rmdata eval report: give one or more run folders (RUN ...)", file=sys.stderr)
+            return EXIT_USAGE
+        files = write_report([Path(r) for r in args.runs], args.out, paper=args.paper)
+        print(files.text, end="")
+        print(f"written: {files.markdown}, {files.csv}" + (f", {files.png}" if files.png else ""))
+        return EXIT_OK
+    if args.runs:
+        print(f"rmdata eval: unexpected arguments {' '.join(args.runs)} (did you mean `rmdata eval report`?)",
+              file=sys.stderr)
+        return EXIT_USAGE
+    from rmdata.collect.teachers.openai import parse_teacher_options
+    from rmdata.train.eval import EvalConfig, run_eval
+
+    cfg = EvalConfig(out=Path(args.out or "eval"), policy=args.policy, policy_url=args.policy_url,
+                     policy_model=args.policy_model, policy_options=parse_teacher_options(args.policy_option),
+                     tasks=args.tasks, episodes=args.episodes,
+                     views=tuple(v for v in (args.view or "").split(",") if v), seed=args.seed,
+                     max_rounds=args.max_rounds, workers=args.workers, representation=args.representation,
+                     image_size=args.image_size, progress=not args.no_progress)
+    results = run_eval(cfg)
+    files = write_report([cfg.out], cfg.out, paper=args.paper)
+    print(files.text, end="")
+    incomplete = [c.cell for c in results.cells if c.missing_seeds]
+    if incomplete:
+        print(f"incomplete cells (episodes lost, see the log above): {', '.join(incomplete)}", file=sys.stderr)
+    print(f"written: {cfg.out / 'results.json'}, {cfg.out / 'results.csv'}, {files.markdown}"
+          + (f", {files.png}" if files.png else ""))
+    return EXIT_FAIL if incomplete else EXIT_OK
 
 
 MAX_LISTED = 50  # problems of an export listed one by one
@@ -328,6 +377,36 @@ def build_parser() -> argparse.ArgumentParser:
                         "work, one per core, while the others wait for their replies")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
     c.set_defaults(func=_collect)
+
+    ev = sub.add_parser("eval", help="evaluate a policy on the paper's tasks (success with 95 % intervals, Table "
+                                     "1/2/4 layouts); `rmdata eval report RUN ...` tabulates runs",
+                        formatter_class=argparse.RawDescriptionHelpFormatter, description=EVAL_HELP)
+    ev.add_argument("action", nargs="?", choices=("report",), help="report: tabulate the run folders given")
+    ev.add_argument("runs", nargs="*", metavar="RUN", help="report: run folders, one row each")
+    ev.add_argument("--policy", choices=("scripted", "openai", "hf"), default="scripted",
+                    help="who answers: scripted (the geometric oracle), openai (an OpenAI-compatible server), hf "
+                         "(a local checkpoint)")
+    ev.add_argument("--policy-url", default=None, help="openai: the server's base URL with its /v1")
+    ev.add_argument("--policy-model", default=None, help="openai: the served model; hf: the checkpoint folder")
+    ev.add_argument("--policy-option", action="append", default=[], metavar="KEY=VALUE",
+                    help="repeatable; as collect's --teacher-option (temperature=0, max_tokens=1024, ...)")
+    ev.add_argument("--tasks", default="simpler",
+                    help="comma-separated task names, or simpler (the seven of Table 1), metaworld (the four of "
+                         "Table 2), all (default %(default)s)")
+    ev.add_argument("--episodes", type=int, default=50, help="episodes per task and view (default %(default)s)")
+    ev.add_argument("--view", default=None, help="camera views, comma-separated (MetaWorld: 1,2); tasks without "
+                                                 "them run their own")
+    ev.add_argument("--seed", type=int, default=0, help="first reset seed of every task (default 0)")
+    ev.add_argument("--max-rounds", type=int, default=15, help="round budget per episode (default %(default)s)")
+    ev.add_argument("--workers", type=int, default=1, help="episodes at once, each in its own process")
+    ev.add_argument("--representation", choices=("axis",), default="axis",
+                    help="how orientations appear in the prompt and the ACTION (the paper's axis representation)")
+    ev.add_argument("--image-size", type=int, default=256, help="camera resolution (default %(default)s)")
+    ev.add_argument("--out", default=None, help="the run folder (default ./eval); report: where the tables go "
+                                                "(default: the first run)")
+    ev.add_argument("--paper", action="store_true", help="also show the paper's own rows, labelled as quoted")
+    ev.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ev.set_defaults(func=_eval)
 
     v = sub.add_parser("validate", help="check episode files; exit 0 valid, 1 problems (listed), 2 unreadable/usage")
     v.add_argument("path", help="a dataset folder, one .mcap file, or an export (`rmdata export`'s OUT)")

@@ -24,4 +24,17 @@ def fsync_tree(path: Path | str) -> None:
         fsync_path(p)
 
 
-__all__ = ["fsync_path", "fsync_tree"]
+def write_text_atomic(path: Path | str, text: str) -> None:
+    """Write ``text`` to ``path`` under a temporary name, fsync it, rename it into place: a reader sees the old
+    file or the whole new one, never half of it."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.partial")
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    fsync_path(path.parent)
+
+
+__all__ = ["fsync_path", "fsync_tree", "write_text_atomic"]
