@@ -378,7 +378,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
     c.set_defaults(func=_collect)
 
-    ev = sub.add_parser("eval", help="evaluate a policy on the paper's tasks (success with 95 % intervals, Table "
+    ev = sub.add_parser("eval", help="evaluate a policy on the paper's tasks (success with 95 %% intervals, Table "
                                      "1/2/4 layouts); `rmdata eval report RUN ...` tabulates runs",
                         formatter_class=argparse.RawDescriptionHelpFormatter, description=EVAL_HELP)
     ev.add_argument("action", nargs="?", choices=("report",), help="report: tabulate the run folders given")
