@@ -4,6 +4,8 @@
 seam (``executor.py``: ``InProcessExecutor``; ``pool.py``: ``ProcessPoolExecutor`` with ``cpu_slots.py``), which
 runs one episode at a time (``episode.py``: ``run_episode``) with the seams ``config.py`` builds, and reports in
 ``summary.py``'s records. ``teachers/`` and ``annotators/`` are the two seams the loop talks to, one registry each.
+``replay.py`` (``replay_episode``) runs a recorded episode's goals again, the loop's simulator calls without its
+teacher and annotator, to check it reproduces or to re-render its frames; it imports nothing else of this package.
 
 May import: ``rmdata.sim``, ``rmdata.format`` and the core. Work flows down (collector → executors → episode →
 seams), results flow back up; nothing here imports a module above it (import-linter's contracts).
