@@ -6,12 +6,18 @@ write variants: ``numpy.array``, ``array``, a bare list, numbers spread over lin
 strict number grammar; nothing is ever evaluated. The *last* ACTION line of the answer wins (models restate).
 After the list, the ACTION line may hold only the wrapper's closing parenthesis, words, punctuation, markup and a
 ``#`` comment; code there (``+ f()``, ``.tolist()``, ``* 2``) is refused, since it would change what the line means.
+
+Finding the ACTION line and reading its list (``last_action_list``, ``action_lists``) knows nothing of what the numbers
+mean, so that another orientation format (``rmdata.representation``'s Euler angles) reads its lists the same way;
+``goal_from_axis_values`` gives the 10 numbers of this, the paper's, format their meaning.
 """
 
 from __future__ import annotations
 
 import math
 import re
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -48,12 +54,25 @@ def _skip_lead(text: str, pos: int) -> int:
     return lead.end() if lead else pos
 
 
-def _bracket_body(text: str, start: int) -> str:
-    """The text between the first '[' at ``start`` (after an optional np.array( wrapper) and its matching ']'."""
+@dataclass(frozen=True)
+class ActionList:
+    """One ACTION line's list as written: where its body (the text between the brackets) stands in the whole text,
+    its elements as written and their values. What the numbers mean is the representation's business."""
+
+    start: int
+    end: int
+    tokens: tuple[str, ...]
+    values: tuple[float, ...]
+
+
+def _body_span(text: str, start: int, hint: str) -> tuple[int, int]:
+    """Where the text between the first '[' at ``start`` (after an optional np.array( wrapper) and its matching ']'
+    stands in ``text``: (start, end) of the body, one redundant nesting level (np.array([[...]])) removed."""
     rest = text[start:start + _MAX_SCAN]
     # The list may stand on the next line, also inside a code fence ("ACTION:\n```python\nnp.array([..])").
     lead = _LEAD_RE.match(rest)
     if lead and (lead.group(0).count("\n") or "`" in lead.group(0)) and _WRAPPER_OR_LIST_RE.match(rest, lead.end()):
+        start += lead.end()
         rest = rest[lead.end():]
     m = _WRAPPER_RE.match(rest)
     pos = m.end() if m else 0
@@ -61,8 +80,8 @@ def _bracket_body(text: str, start: int) -> str:
         shown = rest.split("\n", 1)[0].strip()[:60]
         if not shown:
             raise ActionParseError(
-                f"the ACTION line ends right after 'ACTION:'; write the list on that same line. {FORMAT_HINT}")
-        raise ActionParseError(f"the ACTION line holds no [...] list of numbers (it reads {shown!r}). {FORMAT_HINT}")
+                f"the ACTION line ends right after 'ACTION:'; write the list on that same line. {hint}")
+        raise ActionParseError(f"the ACTION line holds no [...] list of numbers (it reads {shown!r}). {hint}")
     opener = rest[pos]
     closer = "]" if opener == "[" else ")"
     depth, i = 0, pos
@@ -74,19 +93,20 @@ def _bracket_body(text: str, start: int) -> str:
             depth -= 1
             if depth == 0:
                 if c != closer:
-                    raise ActionParseError(f"the ACTION list's brackets do not match. {FORMAT_HINT}")
+                    raise ActionParseError(f"the ACTION list's brackets do not match. {hint}")
                 body = rest[pos + 1:i]
-                _check_trailer(rest[i + 1:].split("\n", 1)[0], wrapped=m is not None)
+                _check_trailer(rest[i + 1:].split("\n", 1)[0], wrapped=m is not None, hint=hint)
                 # Tolerate one redundant nesting level, as in np.array([[...]]).
                 inner = body.strip()
                 if inner.startswith("[") and inner.endswith("]") and inner.count("[") == 1:
-                    body = inner[1:-1]
-                return body
+                    first = pos + 1 + (len(body) - len(body.lstrip())) + 1
+                    return start + first, start + first + len(inner) - 2
+                return start + pos + 1, start + i
         i += 1
-    raise ActionParseError(f"the ACTION list is never closed with ']'. {FORMAT_HINT}")
+    raise ActionParseError(f"the ACTION list is never closed with ']'. {hint}")
 
 
-def _check_trailer(line_rest: str, wrapped: bool) -> None:
+def _check_trailer(line_rest: str, wrapped: bool, hint: str) -> None:
     """Refuse code after the list on the ACTION line (``np.array([..]) + f()``, ``[..].__class__``, ``[..] * 2``)."""
     t = line_rest
     if wrapped:
@@ -101,13 +121,13 @@ def _check_trailer(line_rest: str, wrapped: bool) -> None:
         shown = shown if len(shown) <= 40 else shown[:37] + "..."
         raise ActionParseError(
             f"the ACTION line goes on after the list with {shown!r}; end the line right after the list, with no "
-            f"code or arithmetic (put any explanation on another line). {FORMAT_HINT}")
+            f"code or arithmetic (put any explanation on another line). {hint}")
 
 
-def _numbers(body: str) -> list[float]:
+def _tokens(body: str, count: int, hint: str) -> list[str]:
     body = body.replace("\u2212", "-")  # a unicode minus sign is still a minus sign
     if "[" in body or "]" in body or "(" in body or ")" in body:
-        raise ActionParseError(f"the ACTION list must be flat: 10 numbers, no nested lists or calls. {FORMAT_HINT}")
+        raise ActionParseError(f"the ACTION list must be flat: {count} numbers, no nested lists or calls. {hint}")
     if "," in body:  # Python style: one number per comma-separated element, a trailing comma allowed
         tokens = [t.strip() for t in body.split(",")]
         if len(tokens) > 1 and not tokens[-1]:
@@ -115,9 +135,12 @@ def _numbers(body: str) -> list[float]:
         for k, tok in enumerate(tokens):
             if not tok:
                 raise ActionParseError(
-                    f"ACTION element {k + 1} is empty (two commas with no number between them). {FORMAT_HINT}")
-    else:  # numpy print style: numbers separated by blanks
-        tokens = body.split()
+                    f"ACTION element {k + 1} is empty (two commas with no number between them). {hint}")
+        return tokens
+    return body.split()  # numpy print style: numbers separated by blanks
+
+
+def _values(tokens: list[str], hint: str) -> list[float]:
     values: list[float] = []
     for k, tok in enumerate(tokens):
         if _NUMBER_RE.fullmatch(tok):
@@ -128,8 +151,47 @@ def _numbers(body: str) -> list[float]:
             shown = tok if len(tok) <= 40 else tok[:37] + "..."
             raise ActionParseError(
                 f"ACTION element {k + 1} is not a plain number: {shown!r}. Compute the value in your reasoning and "
-                f"write only decimal numbers in the list. {FORMAT_HINT}")
+                f"write only decimal numbers in the list. {hint}")
     return values
+
+
+def _keyword_matches(text: str) -> list[re.Match]:
+    matches = list(_ACTION_RE.finditer(text))
+    # The prompt asks for upper-case ACTION; a prose line such as "Action: close next" (not upper case, no list)
+    # is not an answer and must not shadow the real one before it.
+    listed = [m for m in matches
+              if "ACTION" in m.group(0) or _WRAPPER_OR_LIST_RE.match(text, _skip_lead(text, m.end()))]
+    return listed or matches
+
+
+def _read_list(text: str, keyword_end: int, count: int, hint: str) -> ActionList:
+    start, end = _body_span(text, keyword_end, hint)
+    tokens = _tokens(text[start:end], count, hint)
+    return ActionList(start, end, tuple(tokens), tuple(_values(tokens, hint)))
+
+
+def last_action_list(text: str, *, count: int = 10, hint: str = FORMAT_HINT) -> ActionList:
+    """The list of the *last* ACTION line in ``text``, as written (any number of elements: the caller checks that
+    there are ``count``). ``count`` and ``hint`` (the format sentence appended to messages) name the expected
+    format in the messages. Raises ActionParseError with a message meant to be sent back to the model."""
+    if not isinstance(text, str):
+        raise ActionParseError(f"the answer must be text, got {type(text).__name__}")
+    matches = _keyword_matches(text)
+    if not matches:
+        raise ActionParseError(f"no line starting with 'ACTION:' was found. {hint}")
+    return _read_list(text, matches[-1].end(), count, hint)
+
+
+def action_lists(text: str, *, count: int = 10, hint: str = FORMAT_HINT) -> list[ActionList | ActionParseError]:
+    """Every ACTION line's list in ``text``, in order: each one read as ``last_action_list`` reads the last, or the
+    error that reading it raised (so that a converter can rewrite the readable ones and leave the others)."""
+    out: list[ActionList | ActionParseError] = []
+    for m in _keyword_matches(text):
+        try:
+            out.append(_read_list(text, m.end(), count, hint))
+        except ActionParseError as e:
+            out.append(e)
+    return out
 
 
 def _unit_axis(v: np.ndarray, what: str, corrections: list[str]) -> np.ndarray:
@@ -145,25 +207,19 @@ def _unit_axis(v: np.ndarray, what: str, corrections: list[str]) -> np.ndarray:
     return v / n
 
 
-def parse_action(text: str) -> GoalPose:
-    """Find the last ACTION line in ``text`` and return it as a GoalPose.
+def gripper_state(value: float) -> int:
+    """The ACTION's last value as the gripper command: 0 (open) or 1 (close), else ActionParseError."""
+    if abs(value) < 1e-6:
+        return 0
+    if abs(value - 1.0) < 1e-6:
+        return 1
+    raise ActionParseError(f"the last ACTION value (gripper) is {value:g}; it must be 0 (open) or 1 (close).")
 
-    Raises ActionParseError with a message meant to be sent back to the model.
 
-    >>> parse_action("...\\nACTION: np.array([0.1, 0, 0.2, 0, 0, -1, 0, 1, 0, 0])").gripper
-    0
-    """
-    if not isinstance(text, str):
-        raise ActionParseError(f"the answer must be text, got {type(text).__name__}")
-    matches = list(_ACTION_RE.finditer(text))
-    # The prompt asks for upper-case ACTION; a prose line such as "Action: close next" (not upper case, no list)
-    # is not an answer and must not shadow the real one before it.
-    listed = [m for m in matches
-              if "ACTION" in m.group(0) or _WRAPPER_OR_LIST_RE.match(text, _skip_lead(text, m.end()))]
-    matches = listed or matches
-    if not matches:
-        raise ActionParseError(f"no line starting with 'ACTION:' was found. {FORMAT_HINT}")
-    values = _numbers(_bracket_body(text, matches[-1].end()))
+def goal_from_axis_values(values: Sequence[float]) -> GoalPose:
+    """The 10 numbers of an axis-representation ACTION (x, y, z, lx, ly, lz, bx, by, bz, g) as a GoalPose: axes
+    re-normalised and the binormal orthogonalised within the tolerances (recorded in ``corrections``), anything
+    further off refused with an ActionParseError meant for the model."""
     if len(values) != 10:
         raise ActionParseError(
             f"ACTION has {len(values)} numbers; it needs exactly 10: 3 for the gripper position, 3 for its "
@@ -187,12 +243,17 @@ def parse_action(text: str) -> GoalPose:
     binormal /= np.linalg.norm(binormal)
     if abs(cos) > 1e-9:
         corrections.append(f"binormal axis orthogonalised ({off:.2f}° off)")
-    g = a[9]
-    if abs(g) < 1e-6:
-        gripper = 0
-    elif abs(g - 1.0) < 1e-6:
-        gripper = 1
-    else:
-        raise ActionParseError(f"the last ACTION value (gripper) is {values[9]:g}; it must be 0 (open) or 1 (close).")
+    gripper = gripper_state(float(a[9]))
     return GoalPose(position=a[:3], longitudinal=longitudinal, binormal=binormal, gripper=gripper,
                     corrections=tuple(corrections))
+
+
+def parse_action(text: str) -> GoalPose:
+    """Find the last ACTION line in ``text`` and return it as a GoalPose.
+
+    Raises ActionParseError with a message meant to be sent back to the model.
+
+    >>> parse_action("...\\nACTION: np.array([0.1, 0, 0.2, 0, 0, -1, 0, 1, 0, 0])").gripper
+    0
+    """
+    return goal_from_axis_values(last_action_list(text).values)

@@ -41,3 +41,9 @@ class RendererError(SimulatorError):
 
 class TeacherError(RmdataError):
     """The teacher could not produce an answer (server down, retries exhausted)."""
+
+
+class RepresentationError(RmdataError, ValueError):
+    """An orientation that cannot be written in the asked representation (``rmdata.representation``): axes of zero
+    length, parallel or far from perpendicular, a binormal that is not longitudinal x normal, or a matrix that is no
+    rotation."""

@@ -59,16 +59,27 @@ def _fill(template: str, *values: str) -> str:
     return "".join(out)
 
 
+def fill_first_prompt(template: str, scene_text: str, instruction: str) -> str:
+    """Round 1's user turn from any base prompt with the paper's three slots and an already rendered scene table
+    (``rmdata.representation`` fills its Euler variant the same way)."""
+    return _fill(template, "\n" + scene_text, " " + IMAGE_MARKER, instruction)
+
+
+def fill_round_prompt(template: str, scene_text: str, feedback: str | None = None, hint: str | None = None) -> str:
+    """A later round's user turn from any base prompt: its part before the directions, with the scene and image."""
+    head = _fill(template.split("\n\nmoving forward")[0], "\n" + scene_text, " " + IMAGE_MARKER)
+    parts = [p for p in (feedback, head, hint) if p]
+    return "\n\n".join(parts)
+
+
 def first_prompt(scene: SceneInfo, instruction: str) -> str:
     """Round 1's user turn: the base prompt with the scene table, the image marker and the task."""
-    return _fill(BASE_PROMPT, "\n" + render_scene(scene), " " + IMAGE_MARKER, instruction)
+    return fill_first_prompt(BASE_PROMPT, render_scene(scene), instruction)
 
 
 def round_prompt(scene: SceneInfo, feedback: str | None = None, hint: str | None = None) -> str:
     """A later round's user turn: feedback on the last move (if any), the new scene and image, then the hint."""
-    head = _fill(BASE_PROMPT.split("\n\nmoving forward")[0], "\n" + render_scene(scene), " " + IMAGE_MARKER)
-    parts = [p for p in (feedback, head, hint) if p]
-    return "\n\n".join(parts)
+    return fill_round_prompt(BASE_PROMPT, render_scene(scene), feedback, hint)
 
 
 _VEC = r"\[\s*([-+0-9.eE]+)\s*,\s*([-+0-9.eE]+)\s*,\s*([-+0-9.eE]+)\s*\]"
@@ -79,16 +90,30 @@ _PART_RE = re.compile(
     rf"binormal axis {_VEC}\s*$", re.M)
 
 
+def _gripper_of(m: re.Match) -> GripperPose:
+    gv = [float(x) for x in m.groups()[:9]]
+    return GripperPose(gv[0:3], gv[3:6], gv[6:9], closed=m.group(10) == "closed")
+
+
+def _part_of(m: re.Match) -> Part:
+    v = [float(x) for x in m.groups()[1:]]
+    return Part(m.group(1).strip(), v[0:3], v[3:6], v[6:9], v[9:12], v[12:15])
+
+
 def parse_scene_text(text: str) -> SceneInfo | None:
     """Read the *last* scene-information block in ``text`` back into a SceneInfo (None if there is none)."""
     grippers = list(_GRIPPER_RE.finditer(text))
     if not grippers:
         return None
     g = grippers[-1]
-    gv = [float(x) for x in g.groups()[:9]]
-    gripper = GripperPose(gv[0:3], gv[3:6], gv[6:9], closed=g.group(10) == "closed")
-    parts = []
-    for m in _PART_RE.finditer(text, g.end()):
-        v = [float(x) for x in m.groups()[1:]]
-        parts.append(Part(m.group(1).strip(), v[0:3], v[3:6], v[6:9], v[9:12], v[12:15]))
-    return SceneInfo(tuple(parts), gripper)
+    parts = [_part_of(m) for m in _PART_RE.finditer(text, g.end())]
+    return SceneInfo(tuple(parts), _gripper_of(g))
+
+
+def scene_line_spans(text: str) -> list[tuple[int, int, GripperPose | Part]]:
+    """Every scene-table line in ``text`` (of every block, in order) as (start, end, what it says): the span covers
+    the line's text without its line break, so that a converter can put another rendering in its place."""
+    found = [(m, _gripper_of(m)) for m in _GRIPPER_RE.finditer(text)] + [(m, _part_of(m))
+                                                                         for m in _PART_RE.finditer(text)]
+    # "\s*$" may reach over a line break to an empty line's end: the span stops at the line's last character.
+    return sorted(((m.start(), m.start() + len(m.group(0).rstrip()), rec) for m, rec in found), key=lambda t: t[0])
