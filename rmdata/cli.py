@@ -123,6 +123,27 @@ def _eval(args: argparse.Namespace) -> int:
     return EXIT_FAIL if incomplete else EXIT_OK
 
 
+def _replay(args: argparse.Namespace) -> int:
+    import json
+
+    from rmdata.collect.replay import DEFAULT_TOLERANCE_DEG, DEFAULT_TOLERANCE_MM, ReplayConfig, replay_episode
+
+    if not (args.check or args.render):
+        print("rmdata replay: say what to do: --check (compare every round) and/or --render (new frames)",
+              file=sys.stderr)
+        return EXIT_USAGE
+    if args.render and not args.out:
+        print("rmdata replay: --render needs --out DIR (the new episode file goes there)", file=sys.stderr)
+        return EXIT_USAGE
+    cfg = ReplayConfig(episode=Path(args.episode), check=args.check, render=args.render, image_size=args.image_size,
+                       view=args.view, out=Path(args.out) if args.out else None,
+                       tolerance_mm=DEFAULT_TOLERANCE_MM if args.tolerance_mm is None else args.tolerance_mm,
+                       tolerance_deg=DEFAULT_TOLERANCE_DEG if args.tolerance_deg is None else args.tolerance_deg)
+    report = replay_episode(cfg)
+    print(json.dumps(report.to_dict(), indent=2) if args.json else report.format())
+    return EXIT_OK if report.ok else EXIT_FAIL
+
+
 MAX_LISTED = 50  # problems of an export listed one by one
 
 
@@ -407,6 +428,26 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--paper", action="store_true", help="also show the paper's own rows, labelled as quoted")
     ev.add_argument("--no-progress", action="store_true", help="no progress bar")
     ev.set_defaults(func=_eval)
+
+    rp = sub.add_parser("replay", help="run a recorded episode's goals again: --check that every round's scene and "
+                                       "the success reproduce, --render new frames into a new file")
+    rp.add_argument("episode", help="the episode file (.mcap); it is only read")
+    rp.add_argument("--check", action="store_true",
+                    help="compare each round's scene table and gripper with the recorded ones and the final success; "
+                         "exit 1 when a round diverges (the first one is named) or the success differs")
+    rp.add_argument("--render", action="store_true",
+                    help="re-render the frames (another --image-size or --view) into OUT/<episode id>.mcap: new "
+                         "images, the same dialogue")
+    rp.add_argument("--image-size", type=int, default=None, help="render: resolution (default: the recorded one)")
+    rp.add_argument("--view", default=None, help="render: camera view (default: the recorded one)")
+    rp.add_argument("--out", default=None, help="render: the folder of the new file (not the source's)")
+    rp.add_argument("--tolerance-mm", type=float, default=None,
+                    help="check: a position or size difference above this diverges (default 1 mm, the table's "
+                         "printed precision)")
+    rp.add_argument("--tolerance-deg", type=float, default=None,
+                    help="check: an axis difference above this diverges (default 1 degree)")
+    rp.add_argument("--json", action="store_true", help="print the report as JSON")
+    rp.set_defaults(func=_replay)
 
     v = sub.add_parser("validate", help="check episode files; exit 0 valid, 1 problems (listed), 2 unreadable/usage")
     v.add_argument("path", help="a dataset folder, one .mcap file, or an export (`rmdata export`'s OUT)")

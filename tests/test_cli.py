@@ -33,7 +33,7 @@ def assert_clean_error(p: subprocess.CompletedProcess, code: int, needle: str) -
 def test_help_lists_the_commands():
     p = run("--help")
     assert p.returncode == 0
-    for cmd in ("collect", "validate", "info", "tasks", "doctor"):
+    for cmd in ("collect", "validate", "info", "tasks", "doctor", "eval", "audit", "export"):
         assert cmd in p.stdout
     p = run("collect", "--help")
     assert "--keep-failed" in p.stdout and "--teacher-noise" in p.stdout
