@@ -82,7 +82,8 @@ def _collect(args: argparse.Namespace) -> int:
                         keep_failed=args.keep_failed, teacher_noise=args.teacher_noise,
                         scene_source=args.scene_source, image_size=args.image_size, image_format=args.image_format,
                         view=args.view, variant=args.variant,
-                        progress=not args.no_progress, workers=args.workers, live_view=args.live_view)
+                        progress=not args.no_progress, workers=args.workers, live_view=args.live_view,
+                        representation=args.representation)
     summary = run_collect(cfg)
     print(format_summary(summary))
     return EXIT_OK
@@ -396,6 +397,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="episodes collected at once, each in its own process (default %(default)s); with a remote "
                         "teacher its latency overlaps across them; more workers than cores take turns at the CPU "
                         "work, one per core, while the others wait for their replies")
+    c.add_argument("--representation", choices=("axis", "euler"), default=d.representation,
+                   help="how orientations appear in the prompts and ACTIONs: axis (the paper's, default) or euler "
+                        "(roll, pitch, yaw in degrees: its Table-4 ablation; the scripted teacher reasons in angles)")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
     c.set_defaults(func=_collect)
 
@@ -420,8 +424,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=0, help="first reset seed of every task (default 0)")
     ev.add_argument("--max-rounds", type=int, default=15, help="round budget per episode (default %(default)s)")
     ev.add_argument("--workers", type=int, default=1, help="episodes at once, each in its own process")
-    ev.add_argument("--representation", choices=("axis",), default="axis",
-                    help="how orientations appear in the prompt and the ACTION (the paper's axis representation)")
+    ev.add_argument("--representation", choices=("axis", "euler"), default="axis",
+                    help="how orientations appear in the prompt and the ACTION: axis (the paper's, default) or euler "
+                         "(roll, pitch, yaw: its Table-4 ablation; the scripted policy answers in it too)")
     ev.add_argument("--image-size", type=int, default=256, help="camera resolution (default %(default)s)")
     ev.add_argument("--out", default=None, help="the run folder (default ./eval); report: where the tables go "
                                                 "(default: the first run)")

@@ -277,6 +277,7 @@ class EpisodeMeta:
     created: str
     schema_version: int = SCHEMA_VERSION
     failure: str = ""  # why a failed episode ended early (e.g. the teacher's server gave up); empty otherwise
+    representation: str = "axis"  # how orientations appear in its prompts and ACTIONs (rmdata.representation)
 
     def to_dict(self) -> dict:
         return {
@@ -285,6 +286,7 @@ class EpisodeMeta:
             "teacher": dict(self.teacher), "annotator": dict(self.annotator), "rmdata_version": self.rmdata_version,
             "success": bool(self.success), "n_rounds": int(self.n_rounds), "timings": dict(self.timings),
             "created": self.created, "schema_version": int(self.schema_version), "failure": self.failure,
+            "representation": self.representation,
         }
 
     @classmethod
@@ -296,6 +298,7 @@ class EpisodeMeta:
             rmdata_version=str(d["rmdata_version"]), success=bool(d["success"]), n_rounds=int(d["n_rounds"]),
             timings={k: float(v) for k, v in d["timings"].items()}, created=str(d["created"]),
             schema_version=int(d["schema_version"]), failure=str(d.get("failure", "")),
+            representation=str(d.get("representation", "axis")),  # files written before Euler existed: axis
         )
 
 

@@ -209,7 +209,7 @@ def _vec(values: Sequence[float], decimals: int) -> str:
     return "[" + ", ".join("180.0" if s == "-180.0" else s for s in out) + "]"
 
 
-def _text_angles(R: np.ndarray) -> np.ndarray:
+def text_angles(R: np.ndarray) -> np.ndarray:
     """The angles as the text writes them: when pitch prints as ±90.0, the lock's rule (roll 0), so that text read
     back and written again is the same text (off by at most 0.05° of pitch more than the angles' own rounding)."""
     rpy = matrix_to_rpy(R)
@@ -220,8 +220,13 @@ def _text_angles(R: np.ndarray) -> np.ndarray:
     return rpy
 
 
+def angles_text(R: np.ndarray) -> str:
+    """The rotation's "[roll, pitch, yaw]" exactly as the scene table and the ACTION print it."""
+    return _vec(text_angles(R), DEG_DECIMALS)
+
+
 def _orientation(R: np.ndarray) -> str:
-    return f"orientation (roll, pitch, yaw) {_vec(_text_angles(R), DEG_DECIMALS)} deg"
+    return f"orientation (roll, pitch, yaw) {angles_text(R)} deg"
 
 
 def render_part_euler(p: Part) -> str:
@@ -306,7 +311,7 @@ def _axis_numbers(R: np.ndarray) -> list[str]:
 
 
 def _euler_numbers(R: np.ndarray) -> list[str]:
-    return _vec(_text_angles(R), DEG_DECIMALS)[1:-1].split(", ")
+    return _vec(text_angles(R), DEG_DECIMALS)[1:-1].split(", ")
 
 
 # --------------------------------------------------------------------------------------------------------------------

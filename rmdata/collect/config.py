@@ -12,6 +12,7 @@ from rmdata.collect.annotators.registry import make_annotator
 from rmdata.collect.teachers.base import Teacher
 from rmdata.collect.teachers.registry import make_teacher
 from rmdata.errors import ConfigError
+from rmdata.representation import get_representation
 from rmdata.sim.simulator import Simulator
 from rmdata.sim.tasks import DEFAULT_TASK, get_task
 
@@ -46,6 +47,8 @@ class CollectConfig:
     progress: bool = True  # show a progress bar
     workers: int = 1  # episodes collected at once, each in its own process with its own simulator
     live_view: int | None = None  # terminal annotator: serve a live Foxglove view on 127.0.0.1:PORT (None = off)
+    # how orientations appear in the prompts and ACTIONs: axis (the paper's) | euler (its Table-4 ablation)
+    representation: str = "axis"
 
 
 def check_writable(out: Path) -> None:
@@ -76,13 +79,19 @@ def validate_config(cfg: CollectConfig) -> None:
         raise ConfigError("--workers must be between 1 and 64")
     if not 32 <= cfg.image_size <= 2048:
         raise ConfigError("--image-size must be between 32 and 2048")
+    get_representation(cfg.representation)
+    if cfg.representation != "axis" and cfg.teacher_noise:
+        raise ConfigError("--teacher-noise makes the mistakes of the axis representation (read back from its "
+                          f"sentences); it cannot be used with --representation {cfg.representation}")
 
 
 # The seams as cfg describes them: an executor builds them once per process (the in-process one once per run).
 def build_teacher(cfg: CollectConfig) -> Teacher:
     # Remote teachers get the frames in the stored format unless their options say otherwise.
+    # The scripted oracle writes its answers in the representation; a model is told it by the prompt alone.
+    own = {"representation": cfg.representation} if cfg.teacher == "scripted" else {}
     return make_teacher(cfg.teacher, noise=cfg.teacher_noise, seed=cfg.seed, base_url=cfg.teacher_url,
-                        model=cfg.teacher_model, **{"image_format": cfg.image_format, **cfg.teacher_options})
+                        model=cfg.teacher_model, **own, **{"image_format": cfg.image_format, **cfg.teacher_options})
 
 
 def build_annotator(cfg: CollectConfig) -> Annotator:

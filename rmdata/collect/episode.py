@@ -8,14 +8,13 @@ import contextlib
 import time
 from datetime import UTC, datetime
 
-from rmdata.action import parse_action
 from rmdata.collect.annotators.base import Annotator, Command, EpisodeDropped, RoundContext, RoundView
 from rmdata.collect.cpu_slots import CpuSlot
 from rmdata.collect.teachers.base import Teacher
 from rmdata.dialogue import fold_hints
 from rmdata.errors import ActionParseError, RmdataError, TeacherError
-from rmdata.prompt import first_prompt, round_prompt
 from rmdata.records import Conversation, Episode, EpisodeMeta, Message, Round
+from rmdata.representation import AXIS, Representation
 from rmdata.sim.simulator import Simulator, can_rewind, encode_image
 from rmdata.version import __version__
 
@@ -33,7 +32,7 @@ def _feedback(parse_error: str | None, outcome) -> str | None:
 
 def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed: int, max_rounds: int,
                 episode_id: str, image_format: str = "jpeg", main_part: str | None = None,
-                cpu_slot: CpuSlot | None = None) -> Episode:
+                cpu_slot: CpuSlot | None = None, representation: Representation = AXIS) -> Episode:
     """Run one episode to success or ``max_rounds`` and return it (kept or not is the caller's choice).
 
     ``main_part`` names the part the task manipulates, for the annotator; a simulator whose state() carries
@@ -46,6 +45,8 @@ def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed:
     this episode is returned). The round budget counts kept rounds only.
 
     ``cpu_slot`` (parallel workers only): the slot is given up while the teacher is asked, and taken back after.
+    ``representation``: how the prompts show orientations and how the answers' ACTIONs are read (the paper's axis
+    representation, or its Euler ablation).
     """
     t_start = time.perf_counter()
     created = datetime.now(UTC).isoformat(timespec="seconds")
@@ -84,7 +85,8 @@ def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed:
         tm["scene"] = time.perf_counter() - t
         t = time.perf_counter()
         image = encode_image(obs.rgb, image_format, camera=obs.camera)
-        text = first_prompt(scene, instruction) if r == 0 else round_prompt(scene, feedback, hint)
+        text = (representation.first_prompt(scene, instruction) if r == 0
+                else representation.round_prompt(scene, feedback, hint))
         if r == 0 and hint:  # a hint can only follow a round
             text = f"{text}\n\n{hint}"
         messages.append(Message("user", text, hint=hint))
@@ -118,7 +120,7 @@ def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed:
         messages.append(Message("assistant", answer))
         t = time.perf_counter()
         try:
-            action, parse_error = parse_action(answer), None
+            action, parse_error = representation.parse_action(answer), None
         except ActionParseError as e:
             action, parse_error = None, str(e)
         tm["parse"] = time.perf_counter() - t
@@ -184,5 +186,6 @@ def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed:
         env_version=sim.task.env_version, seed=int(seed), reset_kwargs=dict(sim.task.reset_kwargs),
         teacher=teacher.identity(), annotator=annotator_id, rmdata_version=__version__, success=success,
         n_rounds=len(rounds), timings=timings, created=created,
-        failure=failure or ("" if success else f"no success within {max_rounds} rounds"))
+        failure=failure or ("" if success else f"no success within {max_rounds} rounds"),
+        representation=representation.name)
     return Episode(meta=meta, rounds=tuple(rounds), dialogue=tuple(messages), folded=fold_hints(messages))

@@ -23,6 +23,7 @@ from rmdata.collect.cpu_slots import CpuSlot
 from rmdata.collect.episode import TIMING_KEYS, run_episode
 from rmdata.collect.summary import CollectSummary, SeedResult
 from rmdata.collect.teachers.base import Teacher
+from rmdata.representation import get_representation
 from rmdata.sim.simulator import Simulator
 
 
@@ -121,7 +122,7 @@ class InProcessExecutor:
             try:
                 ep = run_episode(self.sim, self.teacher, self.annotator, seed=seed, max_rounds=cfg.max_rounds,
                                  episode_id=episode_id, image_format=cfg.image_format, main_part=self.main_part,
-                                 cpu_slot=self.cpu_slot)
+                                 cpu_slot=self.cpu_slot, representation=get_representation(cfg.representation))
             except EpisodeDropped as e:  # the person's /skip (next seed, not counted) or /quit
                 return SeedResult(seed, dropped=e.command)
             res = SeedResult(seed, attempted=True, rounds=ep.meta.n_rounds, failure=ep.meta.failure,

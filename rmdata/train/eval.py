@@ -28,6 +28,7 @@ from rmdata.collect.config import CollectConfig
 from rmdata.errors import ConfigError, EpisodeFormatError
 from rmdata.format import store
 from rmdata.format.durable import write_text_atomic
+from rmdata.representation import get_representation
 from rmdata.sim.maniskill.tasks import SUITE_TASKS
 from rmdata.sim.metaworld.tasks import MW_TASKS
 from rmdata.sim.tasks import TASKS, get_task
@@ -179,9 +180,7 @@ def _check(cfg: EvalConfig) -> None:
         raise ConfigError(f"unknown policy {cfg.policy!r}; expected one of {', '.join(POLICIES)}")
     if cfg.episodes < 1:
         raise ConfigError("--episodes must be at least 1")
-    if cfg.representation != "axis":
-        raise ConfigError(f"--representation {cfg.representation!r}: only the axis representation can be evaluated "
-                          "so far")
+    get_representation(cfg.representation)
 
 
 def _collect_config(cfg: EvalConfig, task: str, view: str, folder: Path, missing: int) -> CollectConfig:
@@ -190,7 +189,7 @@ def _collect_config(cfg: EvalConfig, task: str, view: str, folder: Path, missing
                          teacher_model=cfg.policy_model, teacher_options=dict(cfg.policy_options), annotator="none",
                          seed=cfg.seed, max_rounds=cfg.max_rounds, keep_failed=True, scene_source=cfg.scene_source,
                          view=None if len(entry.views) == 1 else view, image_size=cfg.image_size,
-                         progress=cfg.progress, workers=cfg.workers)
+                         progress=cfg.progress, workers=cfg.workers, representation=cfg.representation)
 
 
 def _held_seeds(folder: Path, task: str) -> set[int]:

@@ -194,13 +194,14 @@ def bar_chart(tables: Sequence[Table], path: Path) -> None:
             lo = [100 * (c.success_rate - c.ci95[0]) if isinstance(c, CellResult) else 0.0 for c in cells[:n_cols]]
             hi = [100 * (c.ci95[1] - c.success_rate) if isinstance(c, CellResult) else 0.0 for c in cells[:n_cols]]
             quoted = QUOTED in lab
-            ax.bar(x + (k - (len(t.rows) - 1) / 2) * width, heights, width, yerr=[lo, hi], capsize=2, label=lab,
+            ax.bar(x + (k - (len(t.rows) - 1) / 2) * width, heights, width, yerr=None if quoted else [lo, hi],
+                   capsize=2, label=lab,
                    hatch="//" if quoted else None, alpha=0.6 if quoted else 1.0)
         ax.set_xticks(x, t.columns[:n_cols], rotation=20, ha="right", fontsize=8)
-        ax.set_ylim(0, 105)
+        ax.set_ylim(0, 100 + 12 * ((len(t.rows) + 2) // 3))  # headroom above 100 % for the legend's rows
         ax.set_ylabel("success %")
         ax.set_title(t.title, fontsize=10)
-        ax.legend(fontsize=7, loc="upper right")
+        ax.legend(fontsize=7, loc="upper center", ncol=min(3, len(t.rows)), frameon=False)
         ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     tmp = path.with_name(f".{path.name}.partial.png")

@@ -22,7 +22,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from rmdata.action import parse_action
-from rmdata.collect.teachers import noise
+from rmdata.collect.teachers import noise, oracle_euler
 from rmdata.collect.teachers.geometry import (
     ALIGN_XY,
     DOWN,
@@ -51,9 +51,9 @@ from rmdata.collect.teachers.oracle_contact import contact_step
 from rmdata.collect.teachers.phrasing import Voice
 from rmdata.errors import ActionParseError
 from rmdata.instruction import Plan, plan_from_instruction
-from rmdata.prompt import parse_scene_text
 from rmdata.reasoning import hint_kind, target_line
 from rmdata.records import Conversation, GoalPose, Part, SceneInfo
+from rmdata.representation import AXIS, Representation, get_representation
 
 NOISE_KINDS = noise.NOISE_KINDS
 UNREACHABLE_FEEDBACK = "The last move did not reach its target"  # how the loop's feedback line starts
@@ -66,13 +66,18 @@ _TASK_RE = re.compile(r"The task:\s*(.+?)\.?\s*$", re.M)
 
 
 class ScriptedTeacher:
-    """Deterministic given its seed; ``noise`` is the probability per round of one realistic mistake."""
+    """Deterministic given its seed; ``noise`` is the probability per round of one realistic mistake.
+    ``representation`` (axis, the paper's; euler, its ablation) is how it reads the scene and writes its answer; the
+    mistakes are the axis representation's only (they are read back from axis sentences)."""
 
     name = "scripted"
 
-    def __init__(self, noise: float = 0.0, seed: int = 0):
+    def __init__(self, noise: float = 0.0, seed: int = 0, representation: str | Representation = "axis"):
         if not 0.0 <= noise <= 1.0:
             raise ValueError("noise must be between 0 and 1")
+        self.rep = get_representation(representation) if isinstance(representation, str) else representation
+        if noise and self.rep is not AXIS:
+            raise ValueError(f"teacher noise is made for the axis representation only, not {self.rep.name}")
         self.noise = noise
         self.seed = seed
         self._rng = random.Random(seed)
@@ -87,7 +92,8 @@ class ScriptedTeacher:
         self._made = set()
 
     def identity(self) -> dict:
-        return {"name": "scripted", "kind": "oracle", "noise": self.noise}
+        out = {"name": "scripted", "kind": "oracle", "noise": self.noise}
+        return out if self.rep is AXIS else {**out, "representation": self.rep.name}
 
     def respond(self, conversation: Conversation) -> str:
         users = [m for m in conversation.messages if m.role == "user"]
@@ -97,24 +103,25 @@ class ScriptedTeacher:
         if not m:
             raise ValueError("the first user turn holds no 'The task:' line")
         instruction = m.group(1).strip()
-        scene = parse_scene_text(users[-1].text)
+        scene = self.rep.parse_scene_text(users[-1].text)
         if scene is None:
             raise ValueError("the last user turn holds no scene information")
         plan = plan_from_instruction(instruction)
         answers = [m.text for m in conversation.messages if m.role == "assistant"]
-        turn = Turn(hint=users[-1].hint, last_action=_last_action(conversation),
+        parse = self.rep.parse_action
+        turn = Turn(hint=users[-1].hint, last_action=_last_action(conversation, parse),
                     claimed_done=any(DONE_CLAIM in a for a in answers),
                     replacing=any(REPLACE_CLAIM in a for a in answers),
                     told_off=any(hint_kind(m.hint) == "off_xy" for m in users),
                     orientation_fixed=any(FIXED_CLAIM in a for a in answers),
-                    unreachable=tuple(_unreachable_actions(conversation)), first=len(users) == 1)
+                    unreachable=tuple(_unreachable_actions(conversation, parse)), first=len(users) == 1)
         # The phrasing follows from the episode's first prompt (its scene, so its seed) and nothing else: an episode
         # speaks alike in every turn, on a resume, and through a server that knows no episode seeds.
         voice = Voice(f"{self.seed}-{hashlib.sha256(users[0].text.encode()).hexdigest()[:16]}")
         # What the last image shows beyond the table, when the loop says it (the oracle reads no pixels).
         seen = conversation.seen[-1] if len(conversation.seen) == len(conversation.images) and conversation.seen else ()
         scene = replace(scene, seen=tuple(seen))
-        answer = _Solver(plan, instruction, scene, turn, voice=voice).answer()
+        answer = _Solver(plan, instruction, scene, turn, voice=voice, rep=self.rep).answer()
         mistake = None
         # Never right after a hint (the hint is answered) nor twice in a row (the annotator gets to name each one).
         if self.noise and not turn.hint and not self._erred_last and self._rng.random() < self.noise:
@@ -145,23 +152,23 @@ class Turn:
     orientation_fixed: bool = False  # an earlier answer found the gripper cannot turn (MetaWorld's fixed hand)
 
 
-def _last_action(conversation: Conversation) -> GoalPose | None:
+def _last_action(conversation: Conversation, parse=parse_action) -> GoalPose | None:
     answers = [m for m in conversation.messages if m.role == "assistant"]
     if not answers:
         return None
     try:
-        return parse_action(answers[-1].text)
+        return parse(answers[-1].text)
     except ActionParseError:
         return None
 
 
-def _unreachable_actions(conversation: Conversation):
+def _unreachable_actions(conversation: Conversation, parse=parse_action):
     """The ACTIONs whose next user turn says the move did not reach its target."""
     msgs = conversation.messages
     for prev, nxt in zip(msgs, msgs[1:], strict=False):
         if prev.role == "assistant" and nxt.role == "user" and UNREACHABLE_FEEDBACK in nxt.text:
             try:
-                yield parse_action(prev.text)
+                yield parse(prev.text)
             except ActionParseError:
                 continue
 
@@ -192,8 +199,9 @@ class _Solver:
     """One round's reasoning. Keeps the text in the order the paper's examples use."""
 
     def __init__(self, plan: Plan, instruction: str, scene: SceneInfo, turn: Turn, misjudge_height: bool = False,
-                 voice: Voice | None = None):
+                 voice: Voice | None = None, rep: Representation = AXIS):
         self.plan, self.instruction, self.scene, self.turn = plan, instruction, scene, turn
+        self.euler = rep is not AXIS
         self.voice = voice or Voice()
         self.misjudge_height = misjudge_height  # the early_close mistake: above the part counts as at grasp height
         self.lines: list[str] = []
@@ -213,12 +221,15 @@ class _Solver:
         v = self.voice
         self.say(v.phrase("task", instruction=self.instruction))
         for p in self.scene.parts:
-            self.say(v.phrase("part", name=p.name, center=vec_text(p.center), size=vec_text(p.size),
-                              longitudinal=vec_text(p.longitudinal), normal=vec_text(p.normal)))
-        self.say(v.phrase("gripper", position=vec_text(g.position), longitudinal=vec_text(g.longitudinal),
-                          state="closed" if g.closed else "open"))
+            self.say(oracle_euler.part_line(p) if self.euler else v.phrase(
+                "part", name=p.name, center=vec_text(p.center), size=vec_text(p.size),
+                longitudinal=vec_text(p.longitudinal), normal=vec_text(p.normal)))
+        self.say(oracle_euler.gripper_line(g) if self.euler else v.phrase(
+            "gripper", position=vec_text(g.position), longitudinal=vec_text(g.longitudinal),
+            state="closed" if g.closed else "open"))
         for clause in self.scene.seen:
             self.say(v.phrase("seen", clause=clause))
+        n_scene = len(self.lines)
         if self.turn.hint:
             self.say(self.reaction(self.turn.hint))
         if self.plan.kind in ("open", "close", "push"):
@@ -240,8 +251,17 @@ class _Solver:
             self.say(f"An earlier move asked for {vec_text(asked)} and did not reach it, so I do not ask for it "
                      f"again: I aim {dz:.2f} m higher" + (f" and {-dx:.2f} m nearer the robot" if dx else "")
                      + f", at {vec_text(p)}, where the arm has more room.")
+        if self.euler:
+            return oracle_euler.answer(self.lines[:n_scene], self.lines[n_scene:], GoalPose(p, l, b, grip), g,
+                                       self._source_part(), nxt)
         think = "\n".join(self.lines + [target_line(p, l, b, grip), f"Next: {nxt}"])
         return f"<think>\n{think}\n</think>\n<answer>\n{action_line(p, l, b, grip)}\n</answer>"
+
+    def _source_part(self) -> Part | None:
+        try:
+            return find_part(self.scene, self.plan.source, ("handle",) + GRASP_PARTS)
+        except ValueError:
+            return None
 
     def refuses(self, q: np.ndarray, l: np.ndarray, b: np.ndarray, grip: int) -> bool:
         """Is this the very pose of an earlier unreachable ACTION: same position, axes and gripper? (A pose asked

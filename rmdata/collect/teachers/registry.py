@@ -9,10 +9,10 @@ from rmdata.collect.teachers.base import Teacher
 from rmdata.registry import build
 
 
-def _scripted(noise: float = 0.0, seed: int = 0, **_: object) -> Teacher:
+def _scripted(noise: float = 0.0, seed: int = 0, representation: str = "axis", **_: object) -> Teacher:
     from rmdata.collect.teachers.oracle import ScriptedTeacher
 
-    return ScriptedTeacher(noise=noise, seed=seed)
+    return ScriptedTeacher(noise=noise, seed=seed, representation=representation)
 
 
 def _openai(**options: object) -> Teacher:
