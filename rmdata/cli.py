@@ -298,7 +298,7 @@ def _export(args: argparse.Namespace) -> int:
     req = ExportRequest(target=args.to, selection=sel, out=Path(args.out), image_mode=args.image_mode,
                         repo_id=args.repo_id, samples=args.samples, max_images=args.max_images,
                         mask_mistakes=args.mask_mistakes, overwrite=args.overwrite,
-                        progress=not args.no_progress and sys.stderr.isatty())
+                        progress=not args.no_progress and sys.stderr.isatty(), representation=args.representation)
     summary = run_export(req)
     print(summary.line())
     for key, value in summary.extra.items():
@@ -491,6 +491,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--max-images", type=int, default=None, help="sft: keep the last K images of a sample's history")
     e.add_argument("--mask-mistakes", action="store_true",
                    help="sft: answers with a recorded teacher mistake stay in the context but carry no loss")
+    e.add_argument("--representation", choices=("axis", "euler"), default="axis",
+                   help="sft: orientations in the texts as axes (the paper's, default) or Euler angles (its Table-4 "
+                        "ablation: scene tables, target lines and ACTIONs reformatted as the same poses)")
     e.add_argument("--overwrite", action="store_true", help="sft and bags: replace an existing export")
     e.add_argument("--no-progress", action="store_true", help="no progress bar")
     e.set_defaults(func=_export)

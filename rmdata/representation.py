@@ -70,6 +70,7 @@ from rmdata.prompt import (
     render_part,
     scene_line_spans,
 )
+from rmdata.reasoning import StatedTarget, stated_target, target_line
 from rmdata.records import GoalPose, GripperPose, Part, SceneInfo
 
 LOCK_COS = 1e-12  # |cos(pitch)| below this is the gimbal lock: a matrix built at exactly ±90° has cos ~ 6e-17
@@ -315,6 +316,60 @@ def _euler_numbers(R: np.ndarray) -> list[str]:
 
 
 # --------------------------------------------------------------------------------------------------------------------
+# Target lines: the goal a turn's reasoning states, as its ACTION prints it (``rmdata.reasoning`` for the axis form)
+
+_EULER_TARGET_RE = re.compile(rf"^[ \t]*Target:[ \t]*position[ \t]*{_VEC};[ \t]*{_ORIENT};[ \t]*gripper[ \t]+"
+                              r"(open|closed)\.?", re.M)
+_AXIS_TARGET_RE = re.compile(rf"^[ \t]*Target:[ \t]*position[ \t]*{_VEC};[ \t]*longitudinal axis[ \t]*{_VEC};"
+                             rf"[ \t]*binormal axis[ \t]*{_VEC};[ \t]*gripper[ \t]+(open|closed)\.?", re.M)
+
+
+def _axis_target(goal: GoalPose) -> str:
+    return target_line(goal.position, goal.longitudinal, goal.binormal, int(goal.gripper))
+
+
+def _euler_target(goal: GoalPose) -> str:
+    return (f"Target: position {_vec(goal.position, DECIMALS)}; "
+            f"{_orientation(gripper_matrix(goal.longitudinal, goal.binormal))}; "
+            f"gripper {'closed' if goal.gripper else 'open'}.")
+
+
+def _axis_target_spans(text: str) -> list[tuple[int, int, GoalPose]]:
+    out = []
+    for m in _AXIS_TARGET_RE.finditer(text):
+        v = [float(x) for x in m.groups()[:9]]
+        try:
+            out.append((m.start(), m.end(), goal_from_axis_values([*v, float(m.group(10) == "closed")])))
+        except ActionParseError:
+            continue  # axes that make no gripper pose: left as written
+    return out
+
+
+def _euler_target_spans(text: str) -> list[tuple[int, int, GoalPose]]:
+    out = []
+    for m in _EULER_TARGET_RE.finditer(text):
+        v = [float(x) for x in m.groups()[:6]]
+        try:
+            out.append((m.start(), m.end(), goal_from_euler_values([*v, float(m.group(7) == "closed")])))
+        except ActionParseError:
+            continue
+    return out
+
+
+def stated_target_in(text: str, rep: Representation) -> StatedTarget | None:
+    """The last target line of a turn's reasoning in ``rep``'s form, as axes (what the audit compares with the
+    ACTION); None when the turn states none."""
+    if rep.name == "axis":
+        return stated_target(text)
+    think = re.search(r"<think>(.*?)</think>", text, re.S)
+    spans = _euler_target_spans(think.group(1) if think else text)
+    if not spans:
+        return None
+    g = spans[-1][2]
+    return StatedTarget(g.position, g.longitudinal, g.binormal, int(g.gripper))
+
+
+# --------------------------------------------------------------------------------------------------------------------
 # The seam and its registry
 
 @dataclass(frozen=True)
@@ -334,6 +389,8 @@ class Representation:
     parse_action: Callable[[str], GoalPose]
     goal_from_values: Callable[[Sequence[float]], GoalPose]  # an ACTION list's numbers, already read
     orientation_numbers: Callable[[np.ndarray], list[str]]  # a gripper rotation as the ACTION writes it
+    render_target: Callable[[GoalPose], str]  # the reasoning's target line for a goal
+    target_spans: Callable[[str], list[tuple[int, int, GoalPose]]]  # the target lines of a text, read
 
     def render_scene(self, scene: SceneInfo) -> str:
         """The scene-information block: the gripper line, then one line per part."""
@@ -360,12 +417,13 @@ AXIS = Representation(
     name="axis", base_prompt=BASE_PROMPT, prompt_source=AXIS_PROMPT_SOURCE, format_hint=FORMAT_HINT, action_count=10,
     render_part=render_part, render_gripper=render_gripper, parse_scene_text=parse_scene_text,
     scene_line_spans=scene_line_spans, parse_action=parse_action, goal_from_values=goal_from_axis_values,
-    orientation_numbers=_axis_numbers)
+    orientation_numbers=_axis_numbers, render_target=_axis_target, target_spans=_axis_target_spans)
 EULER = Representation(
     name="euler", base_prompt=BASE_PROMPT_EULER, prompt_source=EULER_PROMPT_SOURCE, format_hint=EULER_FORMAT_HINT,
     action_count=7, render_part=render_part_euler, render_gripper=render_gripper_euler,
     parse_scene_text=parse_scene_text_euler, scene_line_spans=scene_line_spans_euler, parse_action=parse_action_euler,
-    goal_from_values=goal_from_euler_values, orientation_numbers=_euler_numbers)
+    goal_from_values=goal_from_euler_values, orientation_numbers=_euler_numbers, render_target=_euler_target,
+    target_spans=_euler_target_spans)
 REPRESENTATIONS: dict[str, Representation] = {"axis": AXIS, "euler": EULER}
 
 
@@ -406,6 +464,12 @@ def convert_text(text: str, source: Representation, target: Representation, *, s
                 raise RepresentationError(f"{e}, in the scene line {text[start:end]!r}") from None
             continue
         edits.append((start, end, line))
+    for start, end, goal in source.target_spans(text):
+        try:
+            edits.append((start, end, target.render_target(goal)))
+        except RepresentationError:
+            if strict:
+                raise
     for found in action_lists(text, count=source.action_count, hint=source.format_hint):
         try:
             if isinstance(found, ActionParseError):  # the line's list could not even be read

@@ -53,8 +53,9 @@ import numpy as np
 from rmdata.axes import direction_angle_deg
 from rmdata.errors import ConfigError, EpisodeFormatError
 from rmdata.format.audit_text import format_problem, reasoning_of, refers_to_image, sentence_templates, takes_up_hint
-from rmdata.reasoning import GENERIC_KINDS, MISTAKE_HINT, hint_kind, stated_target
+from rmdata.reasoning import GENERIC_KINDS, MISTAKE_HINT, hint_kind
 from rmdata.records import Episode, GoalPose, Part, Round
+from rmdata.representation import AXIS, Representation, get_representation, stated_target_in
 
 PASS, WARN, INFO, NA = "PASS", "WARN", "INFO", "n/a"
 PROGRESS_MIN_FILES = 5  # fewer files read too fast for a bar to help
@@ -260,8 +261,12 @@ class _Tally:
         self.n["episodes"] += 1
         self.n["rounds"] += len(ep.rounds)
         self._turns(ep, name)
+        try:
+            rep = get_representation(ep.meta.representation)
+        except ConfigError:
+            rep = AXIS  # a representation this version does not know: its target lines read as none
         for r in ep.rounds:
-            self._round(r, f"{name} round {r.index}")
+            self._round(r, f"{name} round {r.index}", rep)
         for prev, cur in pairwise(ep.rounds):
             self._pair(prev, cur, f"{name} rounds {prev.index}-{cur.index}")
 
@@ -276,7 +281,7 @@ class _Tally:
             self.templates.update(sentence_templates(reasoning))
             self.n["image_turns"] += refers_to_image(reasoning)
 
-    def _round(self, r: Round, where: str) -> None:
+    def _round(self, r: Round, where: str, rep: Representation = AXIS) -> None:
         cfg, a = self.cfg, r.action
         kind = hint_kind(r.hint)
         if kind is not None:
@@ -289,7 +294,7 @@ class _Tally:
         if a is None:
             return
         self.n["actions"] += 1
-        st = stated_target(r.assistant_text)
+        st = stated_target_in(r.assistant_text, rep)
         if st is None:
             self.n["no_target"] += 1
         else:

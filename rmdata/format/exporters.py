@@ -33,6 +33,7 @@ class ExportRequest:
     samples: str = "dialogue"  # sft: "dialogue" or "round"
     max_images: int | None = None  # sft
     mask_mistakes: bool = False  # sft
+    representation: str = "axis"  # sft: the texts in the axis (the paper's) or the Euler representation
     overwrite: bool = False  # sft, bags
     progress: bool = False
     card: bool = True  # write README.md (the dataset card) into the export
@@ -41,6 +42,9 @@ class ExportRequest:
 def run_export(req: ExportRequest) -> ExportSummary:
     if req.target not in TARGETS:
         raise ConfigError(f"unknown export target {req.target!r}; known: {', '.join(TARGETS)}")
+    if req.representation != "axis" and req.target not in SFT_TARGETS:
+        raise ConfigError(f"--representation {req.representation} reformats the dialogue texts of the SFT exports "
+                          f"({', '.join(SFT_TARGETS)}); {req.target} keeps the episodes' own")
     out = Path(req.out)
     if req.target == "lerobot":
         from rmdata.format.lerobot_export import LeRobotExportConfig, export_lerobot
@@ -58,7 +62,7 @@ def run_export(req: ExportRequest) -> ExportSummary:
         summary = export_sft(SftExportConfig(selection=req.selection, out=out, target=req.target,
                                              samples=req.samples, max_images=req.max_images,
                                              mask_mistakes=req.mask_mistakes, overwrite=req.overwrite,
-                                             progress=req.progress))
+                                             progress=req.progress, representation=req.representation))
     if req.card:
         write_card(req, out)
     return summary

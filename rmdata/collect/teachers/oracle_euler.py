@@ -66,9 +66,7 @@ def orientation_line(goal: GoalPose, gripper: GripperPose, part: Part | None) ->
 
 
 def target_line(goal: GoalPose) -> str:
-    text = angles_text(gripper_matrix(goal.longitudinal, goal.binormal))
-    return (f"Target: position {vec_text(goal.position)}; orientation (roll, pitch, yaw) {text} deg; "
-            f"gripper {'closed' if goal.gripper else 'open'}.")
+    return EULER.render_target(goal)
 
 
 def answer(scene_lines: list[str], step_lines: list[str], goal: GoalPose, gripper: GripperPose,
