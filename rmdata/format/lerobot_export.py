@@ -78,7 +78,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from rmdata.errors import ConfigError, RmdataError
-from rmdata.format.durable import fsync_path
+from rmdata.format.durable import fsync_path, write_text_atomic
 from rmdata.format.export import (
     ExportSelection,
     ExportSummary,
@@ -144,16 +144,6 @@ def side_line(src: SourceEpisode, index: int) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------------------------------------ files
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.partial")
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    fsync_path(path.parent)
-
-
 def read_side_file(out: Path) -> list[dict[str, Any]]:
     """The side file's entries (none when there is no side file yet)."""
     path = Path(out) / SIDE_FILE
@@ -167,7 +157,7 @@ def read_side_file(out: Path) -> list[dict[str, Any]]:
 
 def _write_side_file(out: Path, lines: list[dict[str, Any]]) -> None:
     (out / SIDE_FILE).parent.mkdir(parents=True, exist_ok=True)
-    _write_atomic(out / SIDE_FILE, "".join(json.dumps(x, ensure_ascii=False) + "\n" for x in lines))
+    write_text_atomic(out / SIDE_FILE, "".join(json.dumps(x, ensure_ascii=False) + "\n" for x in lines))
 
 
 def _total_episodes(out: Path) -> int:
@@ -366,7 +356,7 @@ def _publish(out: Path, sources: Sequence[SourceEpisode], first: int, lines: lis
             os.link(out / p, staging / BEFORE / p.name)
             before.append(p.as_posix())
     staged = [side_line(src, first + i) for i, src in enumerate(sources)]
-    _write_atomic(staging / JOURNAL, json.dumps({"first": first, "lines": staged, "before": before,
+    write_text_atomic(staging / JOURNAL, json.dumps({"first": first, "lines": staged, "before": before,
                                                   "adds": [p.as_posix() for p in adds]}, ensure_ascii=False))
     for p in [*adds, *replaces]:
         if p != Path(STATS):
