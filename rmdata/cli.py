@@ -145,7 +145,30 @@ def _replay(args: argparse.Namespace) -> int:
     return EXIT_OK if report.ok else EXIT_FAIL
 
 
-MAX_LISTED = 50  # problems of an export listed one by one
+MAX_LISTED = 50
+
+def _segment_db(args: argparse.Namespace) -> int:
+    from rmdata.segment.database import add_pair, load_database, validate_database
+    from rmdata.segment.retrieval import find_part
+
+    root = Path(args.db)
+    if args.db_command == "add":
+        pair = add_pair(root, args.part, Path(args.image), Path(args.mask), synonyms=tuple(args.synonym))
+        print(f"added {pair.image} + {pair.mask} ({pair.width}x{pair.height}) to {args.part!r} in {root}")
+        return EXIT_OK
+    if args.db_command == "check":
+        problems = validate_database(root)
+        for problem in problems[:MAX_LISTED]:
+            print(f"{root}: {problem}")
+        if not problems:
+            db = load_database(root)
+            print(f"{root}: {len(db)} parts, {db.n_pairs} support pairs, no problem")
+        return EXIT_FAIL if problems else EXIT_OK
+    entry = find_part(load_database(root), args.query, strategy=args.strategy)
+    print(f"{entry.description}: {len(entry.pairs)} support pairs in {entry.folder}"
+          + (f" (synonyms: {', '.join(entry.synonyms)})" if entry.synonyms else ""))
+    return EXIT_OK
+  # problems of an export listed one by one
 
 
 def _validate(args: argparse.Namespace) -> int:
@@ -453,6 +476,28 @@ def build_parser() -> argparse.ArgumentParser:
                     help="check: an axis difference above this diverges (default 1 degree)")
     rp.add_argument("--json", action="store_true", help="print the report as JSON")
     rp.set_defaults(func=_replay)
+
+    sg = sub.add_parser("segment", help="part segmentation for real cameras: the support database")
+    sgs = sg.add_subparsers(dest="segment_command", metavar="WHAT", required=True)
+    dbp = sgs.add_parser("db", help="the support database: part descriptions -> support images with masks")
+    dbs = dbp.add_subparsers(dest="db_command", metavar="ACTION", required=True)
+    da = dbs.add_parser("add", help="add an image and its mask (grey, thresholded at 127) as a support of a part")
+    da.add_argument("db", help="the database folder (created when new)")
+    da.add_argument("--part", required=True, help='the part\'s description, e.g. "drawer handle"')
+    da.add_argument("--image", required=True, help="the RGB image file")
+    da.add_argument("--mask", required=True, help="the mask file: the part white on black, the image's size")
+    da.add_argument("--synonym", action="append", default=[], help="another name of the part (repeatable)")
+    dc = dbs.add_parser("check", help="check every pair (files, sizes, binary non-empty masks, names); exit 1 on "
+                                      "problems")
+    dc.add_argument("db", help="the database folder")
+    df = dbs.add_parser("find", help="which part a description retrieves (exit 1 and the nearest ones on a miss)")
+    df.add_argument("db", help="the database folder")
+    df.add_argument("query", help='a part description, e.g. "the handle of the drawer"')
+    df.add_argument("--strategy", choices=("tokens", "naive"), default="tokens",
+                    help="tokens: normalised words, synonyms, ranked (default); naive: the paper's key that hits "
+                         "the query the most")
+    for q in (da, dc, df):
+        q.set_defaults(func=_segment_db)
 
     v = sub.add_parser("validate", help="check episode files; exit 0 valid, 1 problems (listed), 2 unreadable/usage")
     v.add_argument("path", help="a dataset folder, one .mcap file, or an export (`rmdata export`'s OUT)")

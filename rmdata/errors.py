@@ -47,3 +47,25 @@ class RepresentationError(RmdataError, ValueError):
     """An orientation that cannot be written in the asked representation (``rmdata.representation``): axes of zero
     length, parallel or far from perpendicular, a binormal that is not longitudinal x normal, or a matrix that is no
     rotation."""
+
+
+class DatabaseError(RmdataError):
+    """A support database (``rmdata.segment``) is missing, broken, or refuses a pair: a manifest that does not parse,
+    missing files, a mask that is not binary, empty or not its image's size, two parts sharing a description or
+    synonym. ``problems`` lists every issue, each prefixed with the file it is about."""
+
+    exit_code = 2
+
+    def __init__(self, message: str, problems: list[str] | None = None):
+        super().__init__(message)
+        self.problems = list(problems or [message])
+
+
+class PartNotFound(RmdataError, LookupError):
+    """No part of the support database matches a description well enough. ``suggestions`` holds the nearest
+    descriptions, which the message lists too."""
+
+    def __init__(self, message: str, query: str = "", suggestions: tuple[str, ...] = ()):
+        super().__init__(message)
+        self.query = query
+        self.suggestions = tuple(suggestions)

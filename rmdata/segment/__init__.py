@@ -1,0 +1,13 @@
+"""Object-part segmentation by support-query matching (the paper's Sec. 3.4): what a real camera uses in place of the
+simulator's segmentation to find the parts of the scene table.
+
+So far, the support database (the paper's DB: part description → support images with binary masks):
+``database.py`` holds its records (``SupportPair``, ``PartEntry``, ``SupportDatabase``), reads and validates it
+(``load_database``, ``validate_database``) and adds pairs crash-safely (``add_pair``, ``add_pair_arrays``);
+``retrieval.py`` finds the part a description names (``find_part``: the paper's ``naive_match`` or normalised
+tokens with synonyms); ``images.py`` decodes, encodes and checks images and masks; ``text.py`` turns descriptions
+into tokens and folder names. Pure numpy and opencv (imported lazily): no network, no model.
+
+May import: ``rmdata.collect``, ``rmdata.sim``, ``rmdata.format`` and the core. Never ``rmdata.train`` (a sibling
+layer) or the CLI (import-linter's contracts in pyproject.toml).
+"""
