@@ -312,13 +312,15 @@ def _version_warnings(meta: EpisodeMeta, sim: Simulator) -> list[str]:
 
 def _action_warnings(episode: Episode) -> list[str]:
     """Rounds whose recorded action is not what their text's ACTION line parses to today (a parser change, or an
-    edited file): replay executes the recorded action, as the collector did."""
-    from rmdata.action import parse_action
+    edited file): replay executes the recorded action, as the collector did. The text is read in the episode's own
+    representation (an Euler episode's ACTIONs hold angles)."""
+    from rmdata.representation import get_representation
 
+    parse = get_representation(episode.meta.representation).parse_action
     out = []
     for r in episode.rounds:
         try:
-            parsed = parse_action(r.assistant_text)
+            parsed = parse(r.assistant_text)
         except ActionParseError:
             parsed = None
         if (parsed is None) != (r.action is None) or (

@@ -11,6 +11,7 @@ import pytest
 
 from rmdata.collect.collector import run_collect
 from rmdata.collect.config import CollectConfig
+from rmdata.collect.replay import ReplayConfig, replay_episode
 from rmdata.collect.teachers.oracle_euler import AXIS_WORDS, orientation_line
 from rmdata.errors import ConfigError
 from rmdata.format.store import episode_files, load_episode
@@ -42,6 +43,9 @@ def test_an_euler_episode_reads_answers_and_succeeds_in_angles(tmp_path: Path, t
         action = r.assistant_text.split("np.array([")[1].split("])")[0].split(", ")
         assert [f"{float(x):.3f}" for x in pos.split(", ")] == action[:3]  # the target line is the ACTION
         assert rpy.split(", ") == action[3:6] and int(action[6]) == (grip == "closed")
+    # and it replays exactly, its ACTION lines read as angles
+    report = replay_episode(ReplayConfig(episode_files(out)[0], check=True))
+    assert report.ok and report.max_mm == 0.0 and not report.warnings, report.format()
 
 
 def test_noise_is_refused_with_euler(tmp_path: Path):
