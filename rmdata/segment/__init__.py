@@ -8,6 +8,12 @@ So far, the support database (the paper's DB: part description → support image
 tokens with synonyms); ``images.py`` decodes, encodes and checks images and masks; ``text.py`` turns descriptions
 into tokens and folder names. Pure numpy and opencv (imported lazily): no network, no model.
 
+``build.py`` fills the database from the simulators (``build_database(BuildConfig)``): every named part of every task
+and view over a range of seeds, cut out by the simulator's own segmentation (``Simulator.part_masks``), with
+rule-based synonyms and a held-out split (``queries.json``: query seeds and held-out parts) for evaluation. It
+imports the task registry (cheap); a simulator loads only when a task is made. ``build`` and ``retrieval`` never
+import each other: what a real camera's segmenter reads must not pull the simulators in.
+
 May import: ``rmdata.collect``, ``rmdata.sim``, ``rmdata.format`` and the core. Never ``rmdata.train`` (a sibling
 layer) or the CLI (import-linter's contracts in pyproject.toml).
 """

@@ -48,6 +48,13 @@ class Simulator(Protocol):
 
     def scene(self, obs: Observation) -> SceneInfo: ...
 
+    def part_masks(self, obs: Observation) -> dict[str, np.ndarray]:
+        """Every named part's ground-truth pixels in ``obs`` (an observation of the current episode): part name ->
+        (H, W) bool mask, one entry per part the task names (in its order), empty where the part is out of view or
+        hidden. The simulator's own segmentation, the pixels ``scene`` reads the parts from; for building and
+        measuring part segmenters (the support database), never for teachers."""
+        ...
+
     def execute(self, goal: GoalPose) -> Outcome: ...
 
     def success(self) -> bool: ...

@@ -12,6 +12,8 @@ from rmdata.records import GoalPose, GripperPose, Outcome, Part, SceneInfo
 from rmdata.sim.simulator import Observation, TaskInfo
 
 HALF = 0.02
+# Where observe() paints each cube (its 16x16 frame is fixed: the cubes' positions do not move them), and its colour.
+PAINTED = {"red cube": ((slice(4, 8), slice(4, 8)), 0), "green cube": ((slice(8, 12), slice(8, 12)), 1)}
 
 
 class FakeStackSim:
@@ -37,9 +39,17 @@ class FakeStackSim:
 
     def observe(self) -> Observation:
         img = np.zeros((16, 16, 3), np.uint8)
-        img[4:8, 4:8, 0] = 255
-        img[8:12, 8:12, 1] = 255
+        for (rows, cols), channel in PAINTED.values():
+            img[rows, cols, channel] = 255
         return Observation(img, np.zeros((16, 16)), np.zeros((16, 16), np.int32), np.eye(3), np.eye(3, 4))
+
+    def part_masks(self, obs: Observation) -> dict[str, np.ndarray]:
+        """The squares observe() paints, one per cube."""
+        masks = {}
+        for name, (where, _) in PAINTED.items():
+            masks[name] = np.zeros(obs.rgb.shape[:2], bool)
+            masks[name][where] = True
+        return masks
 
     def scene(self, obs: Observation) -> SceneInfo:
         parts = tuple(Part(n, c, [2 * HALF] * 3, [1, 0, 0], [0, 0, 1], [0, -1, 0], source="mesh")

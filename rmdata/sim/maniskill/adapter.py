@@ -285,6 +285,12 @@ class ManiSkillSim(ExactBoxes):
                                   for name, attr in self.spec.parts.items()}
         return self._part_seg_ids
 
+    def part_masks(self, obs: Observation) -> dict[str, np.ndarray]:
+        """Every named part's pixels in ``obs``: its segmentation holds ManiSkill's per-scene ids, one per actor or
+        link, and each part is one of them. ``obs`` must come from the current scene (a ``fresh_physics`` reset
+        rebuilds it with new ids)."""
+        return {name: obs.segmentation == i for name, i in self._part_ids().items()}
+
     def _scene(self, obs: Observation, truth: bool) -> tuple[SceneInfo, list[Part]]:
         parts, exact = [], []
         for name, attr in self.spec.parts.items():

@@ -298,6 +298,10 @@ class MetaWorldSim(ExactBoxes):
         """Pixels of a part in an observation (its segmentation holds MuJoCo geom ids, -1 for the background)."""
         return np.isin(obs.segmentation, self._part_geoms[name])
 
+    def part_masks(self, obs: Observation) -> dict[str, np.ndarray]:
+        """Every named part's pixels in ``obs`` (``part_mask`` of each, in the task's order)."""
+        return {name: self.part_mask(obs, name) for name in self.spec.parts}
+
     def _scene(self, obs: Observation, truth: bool) -> tuple[SceneInfo, list[Part]]:
         parts, exact = [], []
         for name in self.spec.parts:
