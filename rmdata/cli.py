@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from rmdata.cli_help import AUDIT_HELP, EVAL_HELP, EXPORT_HELP
 from rmdata.errors import RmdataError
 from rmdata.version import __version__
 
@@ -18,54 +19,6 @@ if TYPE_CHECKING:
     from rmdata.format.audit import AuditReport
 
 EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
-
-EVAL_HELP = """\
-Evaluate a policy on its own (no hints) over the paper's tasks; every episode is kept, successes and failures, under
-RUN/episodes/<task>[_view<V>]/. RUN/results.json and results.csv give per task (and view) the success rate with
-its Wilson 95 % interval, mean rounds and seconds, and the shares of rounds whose answer did not parse or whose goal
-was unreachable. Seeds SEED..SEED+EPISODES-1 in every cell, so two policies meet the same initial states; a rerun
-into RUN runs only the seeds it lacks. The paper-shaped tables are printed and written as RUN/report.md, .csv and
-.png.
-
-  rmdata eval --policy scripted --tasks simpler --episodes 20 --out runs/oracle
-  rmdata eval --policy openai --policy-url http://127.0.0.1:8000/v1 --policy-model qwen --tasks metaworld \\
-      --view 1,2 --episodes 30 --out runs/qwen
-  rmdata eval report runs/oracle runs/qwen [--paper] [--out DIR]     the runs side by side, one row each
-"""
-
-AUDIT_HELP = """\
-A data-quality report over the episodes of a dataset folder. Each check is a row with the value it measured, its
-threshold and a verdict: PASS, WARN, INFO (informs only) or n/a (nothing to measure). Exit code 0 when no row
-warns, 1 when one does, 2 when the path is not a dataset folder. Files that do not load are listed and skipped.
-
-  files                 share of episode files that load (threshold 100 %)
-  format                share of folded assistant turns that are <think>...</think> then <answer>...</answer>,
-                        only whitespace outside (100 %; `rmdata validate --strict` lists the ones that are not)
-  target                ACTIONs whose reasoning's "Target: position [..]; ..." line disagrees: position > 1 mm
-                        per coordinate (+0.5 mm for the printed decimals), an axis > 2 deg, or the gripper (0);
-                        turns with no target line are counted, not judged
-  below_table           ACTIONs with z < 0: the table top is z = 0 in every task's world frame (0)
-  grasp_axis            grasps (close while the scene's gripper is open) of an elongated part (the nearest in xy
-                        within 5 cm, longest side >= 1.3 x shortest) whose binormal is more than 10 deg from
-                        perpendicular to the part's longitudinal axis (0)
-  standalone            ACTIONs that open or close the gripper and also move it more than 1 cm: the base prompt
-                        makes opening/closing a standalone step (0)
-  axis_jumps            share of part pairs in consecutive rounds where the part stayed put (< 5 mm) but its
-                        longitudinal axis turned more than 60 deg, sign-free (<= 0.5 %); the detail counts
-                        the elongated parts apart (a cube's axes are not determined)
-  size_jumps            share of the same pairs whose size changed more than 5 mm (<= 5 %)
-  generic_hints         share of hints that are generic praise; the detail lists every hint kind (<= 20 %)
-  mistake_named         share of recorded teacher mistakes whose next hint names the mistake (>= 90 %)
-  praise_after_mistake  recorded mistakes answered with generic praise (0)
-  unhinted_mistakes     recorded mistakes followed by no hint at all (informs)
-  hint_taken_up         share of hinted rounds whose answer (as collected) quotes the hint or speaks of it (>= 90 %)
-  repeat_after_failure  rounds that did not reach their goal followed by the same ACTION (1 mm, same gripper) (0)
-  templates             reasoning sentences with numbers as # and vectors as [#]: distinct templates, and how
-                        many cover half the sentences; warns when the top 10 cover more than 50 % (judged from
-                        200 sentences on)
-  image_mentions        share of turns whose reasoning refers to the image ("I can see", "occluded"...) (informs)
-
-A short table per task follows: episodes, rounds, success share, rounds with a recorded teacher mistake."""
 
 
 def _collect(args: argparse.Namespace) -> int:
@@ -152,6 +105,17 @@ def _segment_db(args: argparse.Namespace) -> int:
     from rmdata.segment.retrieval import find_part
 
     root = Path(args.db)
+    if args.db_command == "build":
+        from rmdata.segment.build import BuildConfig, build_database
+
+        cfg = BuildConfig(out=root, tasks=tuple(t for t in args.tasks.split(",") if t), seeds=args.seeds,
+                          first_seed=args.seed, image_size=args.image_size,
+                          views=tuple(v for v in args.view.split(",") if v), min_pixels=args.min_pixels,
+                          hover=not args.no_hover, query_seeds=args.query_seeds,
+                          held_out_parts=tuple(p.strip() for p in args.held_out.split(",") if p.strip()),
+                          append=args.append, progress=not args.no_progress)
+        print("\n".join(build_database(cfg).lines()))
+        return EXIT_OK
     if args.db_command == "add":
         pair = add_pair(root, args.part, Path(args.image), Path(args.mask), synonyms=tuple(args.synonym))
         print(f"added {pair.image} + {pair.mask} ({pair.width}x{pair.height}) to {args.part!r} in {root}")
@@ -288,25 +252,6 @@ def _print_audit(report: AuditReport) -> None:
             for e in c.examples:
                 console.print(Text(f"  {e}"))
     console.print(Text.assemble("verdict: ", (report.verdict, styles[report.verdict])))
-
-
-EXPORT_HELP = """\
-Export a dataset folder's episodes (read back through the store, validated on read) for other tools:
-
-  lerobot       a LeRobot v3 dataset (LeRobot's own writer): one frame per round, observation.state and action
-                (10-d: position, longitudinal, binormal, gripper), the round's texts as string columns, episode
-                metadata in meta/rmdata_episodes.jsonl. Incremental: a rerun adds only new episodes.
-                  LeRobotDataset("rmdata/episodes", root=OUT)
-  rosbag2       ROS 2 bags (MCAP storage, zstd; Humble types), one per episode
-  rosbag1       ROS 1 bags (LZ4; Noetic types), one per episode
-                  rosbags.highlevel.AnyReader([bag]) reads either
-  trl           a Hugging Face dataset (messages + images) for TRL's SFTTrainer (assistant_only_loss)
-                  datasets.load_from_disk(OUT / "dataset")
-  llamafactory  sharegpt JSON + the dataset_info.json entry LLaMA-Factory reads
-  qwen-vl       the JSON of Qwen2.5-VL's fine-tuning scripts (image list + conversations)
-
-The SFT targets export the folded dialogues (hints inside <think>), the images as files beside them. Every export
-gets a dataset card (README.md) computed from the episodes it took."""
 
 
 def _export(args: argparse.Namespace) -> int:
@@ -496,7 +441,23 @@ def build_parser() -> argparse.ArgumentParser:
     df.add_argument("--strategy", choices=("tokens", "naive"), default="tokens",
                     help="tokens: normalised words, synonyms, ranked (default); naive: the paper's key that hits "
                          "the query the most")
-    for q in (da, dc, df):
+    dbb = dbs.add_parser("build", help="render the tasks' parts with their true masks into a support database, and "
+                                        "list held-out query scenes (queries.json)")
+    dbb.add_argument("db", help="the database folder (new, or --append)")
+    dbb.add_argument("--tasks", default="", help="comma-separated tasks (default: all)")
+    dbb.add_argument("--seeds", type=int, default=4, help="reset seeds per task and view (default %(default)s)")
+    dbb.add_argument("--seed", type=int, default=0, help="first support seed (queries start 10000 later)")
+    dbb.add_argument("--image-size", type=int, default=256, help="camera resolution (default %(default)s)")
+    dbb.add_argument("--view", default="", help="camera views, comma-separated (default: every view of a task)")
+    dbb.add_argument("--min-pixels", type=int, default=64,
+                     help="a part covering fewer pixels in a frame gets no support from it (default %(default)s)")
+    dbb.add_argument("--no-hover", action="store_true",
+                     help="only the reset frames (default: also one with the gripper above the manipulated part)")
+    dbb.add_argument("--query-seeds", type=int, default=4, help="held-out query seeds per task and view")
+    dbb.add_argument("--held-out", default="", help="part names given no supports (evaluated as unseen parts)")
+    dbb.add_argument("--append", action="store_true", help="add to an existing database")
+    dbb.add_argument("--no-progress", action="store_true", help="no progress lines")
+    for q in (da, dc, df, dbb):
         q.set_defaults(func=_segment_db)
 
     v = sub.add_parser("validate", help="check episode files; exit 0 valid, 1 problems (listed), 2 unreadable/usage")
