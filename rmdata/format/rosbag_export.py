@@ -11,7 +11,7 @@ every header stamp of the round, on these topics (one message per round each, un
 - ``/camera/image/compressed`` sensor_msgs/CompressedImage: the stored JPEG/PNG bytes unchanged (rounds with an image);
 - ``/camera/camera_info`` sensor_msgs/CameraInfo: the image's size only (rounds with an image; see ``camera_info``);
 - ``/tf`` tf2_msgs/TFMessage: world -> gripper (the round's gripper pose) and world -> goal (its parsed ACTION, if any);
-- ``/scene/parts`` visualization_msgs/MarkerArray: per part a CUBE and ARROWs for its three axes (``part_markers``);
+- ``/scene/parts`` visualization_msgs/MarkerArray: per part a CUBE and ARROWs for its three axes (``marker_array``);
 - ``/rmdata/user``, ``/rmdata/assistant``, ``/rmdata/action``, ``/rmdata/outcome`` and (rounds with a hint only)
   ``/rmdata/hint`` std_msgs/String: the JSON the episode file's own channels carry (``foxglove_msgs.round_json``).
 
@@ -211,34 +211,45 @@ def transforms(b: MessageBuilder, r: Round, t_ns: int) -> Any:
     return b.new(TF_T, transforms=tfs)
 
 
-def _marker(b: MessageBuilder, part: Part, marker_id: int, kind: int, t_ns: int, centre: np.ndarray, R: np.ndarray,
+def _marker(b: MessageBuilder, part: Part, marker_id: int, kind: int, t_ns: int, centre: np.ndarray, q: np.ndarray,
             scale: np.ndarray, rgba: tuple[float, float, float, float]) -> Any:
+    x, y, z, w = (float(c) for c in q)
     pose = b.new("geometry_msgs/msg/Pose", position=_vector(b, centre, "geometry_msgs/msg/Point"),
-                 orientation=_quaternion(b, R))
+                 orientation=b.new("geometry_msgs/msg/Quaternion", x=x, y=y, z=z, w=w))
     return b.new("visualization_msgs/msg/Marker", header=header(b, t_ns, WORLD_FRAME), ns=part.name, id=marker_id,
                  type=kind, action=0, pose=pose, scale=_vector(b, scale),
                  color=b.new("std_msgs/msg/ColorRGBA", r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3]))
 
 
-def part_markers(b: MessageBuilder, part: Part, index: int, t_ns: int) -> list[Any]:
-    """A part's translucent CUBE (centre, size (l, w, h), frame (l, b, l × b) as the episode file draws it) and one
-    ARROW from its centre along each of its longitudinal, normal and binormal axes (ns = part name, ids 0-3: the same
-    part keeps its markers from round to round, so rviz updates them in place)."""
+def _part_marker_specs(part: Part, index: int) -> list[tuple[int, int, np.ndarray, np.ndarray, tuple]]:
+    """(id, type, rotation, scale, colour) of a part's markers: its translucent CUBE (centre, size (l, w, h), frame
+    (l, b, l × b) as the episode file draws it) and one ARROW from its centre along each of its longitudinal, normal
+    and binormal axes."""
     size = np.abs(np.nan_to_num(part.size, nan=0.0))
     r, g, bl = fm.PART_COLOURS[index % len(fm.PART_COLOURS)]
-    out = [_marker(b, part, 0, CUBE, t_ns, part.center, fm.part_rotation(part), size, (r, g, bl, 0.35))]
+    out = [(0, CUBE, fm.part_rotation(part), size, (r, g, bl, 0.35))]
     # As the episode file's arrows: out of the box by a little, and visible (>= 3 cm) on thin parts. A pose-based
     # ARROW points along its local +x; scale = (length, shaft diameter, head diameter).
     length = max(0.03, 0.5 * float(np.max(size)) + 0.02)
     scale = np.array([length, 0.06 * length, 0.14 * length])
     for k, axis in enumerate(PART_AXES, start=1):
-        R = fm.rotation_xy(getattr(part, axis), np.array([0.0, 0.0, 1.0]))
-        out.append(_marker(b, part, k, ARROW, t_ns, part.center, R, scale, (*fm.AXIS_COLOURS[axis], 1.0)))
+        out.append((k, ARROW, fm.rotation_xy(getattr(part, axis), np.array([0.0, 0.0, 1.0])), scale,
+                    (*fm.AXIS_COLOURS[axis], 1.0)))
     return out
 
 
 def marker_array(b: MessageBuilder, scene: SceneInfo, t_ns: int) -> Any:
-    return b.new(MARKERS_T, markers=[m for i, p in enumerate(scene.parts) for m in part_markers(b, p, i, t_ns)])
+    """Every part's markers (ns = part name, ids 0-3: the same part keeps its markers from round to round, so rviz
+    updates them in place). The round's rotations become quaternions in one call: scipy's per-call cost is most of
+    a marker's (the values are those of one call per matrix)."""
+    from scipy.spatial.transform import Rotation
+
+    specs = [(p, spec) for i, p in enumerate(scene.parts) for spec in _part_marker_specs(p, i)]
+    if not specs:
+        return b.new(MARKERS_T, markers=[])
+    quats = Rotation.from_matrix(np.stack([spec[2] for _, spec in specs])).as_quat()  # x, y, z, w
+    return b.new(MARKERS_T, markers=[_marker(b, p, mid, kind, t_ns, p.center, q, scale, rgba)
+                                     for (p, (mid, kind, _, scale, rgba)), q in zip(specs, quats, strict=True)])
 
 
 def json_text(payload: Any) -> str:
