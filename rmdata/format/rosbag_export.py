@@ -126,15 +126,19 @@ class MessageBuilder:
         self.ts = ts
         self._zeros: dict[str, dict[str, Any]] = {}
         self._names: dict[str, dict[str, str]] = {}
+        self._classes: dict[str, type] = {}
 
     def new(self, msgtype: str, **values: Any) -> Any:
         zeros = self._zeros.get(msgtype)
         if zeros is None:
             fields = self.ts.fielddefs[msgtype][1]
             self._names[msgtype] = {name.lower(): name for name, _ in fields}
+            self._classes[msgtype] = self.ts.types[msgtype]
             zeros = self._zeros[msgtype] = {name: self._zero(desc) for name, desc in fields}
-        names = self._names[msgtype]
-        return self.ts.types[msgtype](**{**zeros, **{names[k.lower()]: v for k, v in values.items()}})
+        if not values.keys() <= zeros.keys():  # a ROS 1 capital (CameraInfo's D, K, R, P): map the spelling
+            names = self._names[msgtype]
+            values = {names[k.lower()]: v for k, v in values.items()}
+        return self._classes[msgtype](**{**zeros, **values})
 
     def _zero(self, desc: tuple[Any, Any]) -> Any:
         from rosbags.interfaces import Nodetype
