@@ -65,18 +65,14 @@ def orientation_line(goal: GoalPose, gripper: GripperPose, part: Part | None) ->
     return f"Orientation for this move: (roll, pitch, yaw) {text} deg."
 
 
-def target_line(goal: GoalPose) -> str:
-    return EULER.render_target(goal)
-
-
 def answer(scene_lines: list[str], step_lines: list[str], goal: GoalPose, gripper: GripperPose,
            part: Part | None, nxt: str) -> str:
     """The whole turn: the scene in angles, the step's reasoning less its axis sentences, the orientation sentence,
     the target line, what comes next, and the Euler ACTION."""
     kept = [s for s in step_lines if not AXIS_WORDS.search(s)]
-    think = "\n".join([*scene_lines, *kept, orientation_line(goal, gripper, part), target_line(goal),
+    think = "\n".join([*scene_lines, *kept, orientation_line(goal, gripper, part), EULER.render_target(goal),
                        f"Next: {nxt}"])
     return f"<think>\n{think}\n</think>\n<answer>\n{EULER.format_action(goal)}\n</answer>"
 
 
-__all__ = ["AXIS_WORDS", "answer", "gripper_line", "orientation_line", "part_line", "target_line"]
+__all__ = ["AXIS_WORDS", "answer", "gripper_line", "orientation_line", "part_line"]
