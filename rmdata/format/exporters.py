@@ -8,13 +8,12 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 from rmdata.errors import ConfigError
 from rmdata.format.card import card_stats, render_card
+from rmdata.format.durable import write_text_atomic
 from rmdata.format.export import ExportSelection, ExportSummary, iter_selected
 
 TARGETS = ("lerobot", "rosbag2", "rosbag1", "trl", "llamafactory", "qwen-vl")
@@ -74,10 +73,7 @@ def write_card(req: ExportRequest, out: Path) -> Path:
     text = render_card(stats, req.target, path=str(out), repo_id=req.repo_id,
                        title=f"rmdata dialogues ({req.target} export)")
     out.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out, prefix=".README.", suffix=".tmp")
-    with os.fdopen(fd, "w", encoding="utf-8") as f:
-        f.write(text)
-    os.replace(tmp, out / "README.md")
+    write_text_atomic(out / "README.md", text)
     return out / "README.md"
 
 
