@@ -6,7 +6,8 @@ rmdata:  ``export_lerobot`` over the source folder: reads and decodes every epis
 lerobot: the plain loop a LeRobot user writes: one ``create``, ``add_frame`` per frame, ``save_episode`` per episode,
          one ``finalize``, fed the frames rmdata builds (``episode_frames``), decoded beforehand (``read_s``).
 Both use the same features (``lerobot_features``), image mode, fps, streaming encoding and video backend, after a
-warm-up episode, with LeRobot imported before either clock starts. ``ratio`` = rmdata_fps / lerobot_fps: what the
+warm-up episode, with LeRobot imported before either clock starts; they take turns, 3 times each, and each side's
+best time counts. ``ratio`` = rmdata_fps / lerobot_fps: what the
 reading, decoding and per-batch crash safety cost, at 1.0 none.
 
     .venv/bin/python benchmarks/_export_lerobot.py --episodes 10 --rounds 6 --size 256x192 --image-format jpeg
@@ -17,6 +18,7 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -40,8 +42,9 @@ def _plain_loop(episodes: list[list[dict[str, Any]]], features: dict, root: Path
     ds.finalize()
 
 
-def run(source_dir: Path, work: Path, image_mode: str = "video") -> dict[str, float]:
-    """Export ``source_dir`` both ways into folders under ``work``; frames per second of each and their ratio."""
+def run(source_dir: Path, work: Path, image_mode: str = "video", repeats: int = 3) -> dict[str, float]:
+    """Export ``source_dir`` both ways into folders under ``work``; frames per second of each (best of ``repeats``)
+    and their ratio."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: F401  (its ~10 s import stays off the clocks)
 
     work = Path(work)
@@ -58,13 +61,17 @@ def run(source_dir: Path, work: Path, image_mode: str = "video") -> dict[str, fl
 
     _plain_loop(episodes[:1], features, work / "warmup", cfg)  # first encoder and writer set-up off the clocks
 
-    t = time.perf_counter()
-    summary = export_lerobot(cfg)
-    rmdata_s = time.perf_counter() - t
-    t = time.perf_counter()
-    _plain_loop(episodes, features, work / "lerobot", cfg)
-    lerobot_s = time.perf_counter() - t
-    assert summary.items == frames, (summary.items, frames)
+    # The two take turns, ``repeats`` times each, into fresh folders, and each side's best time counts: a shared
+    # machine's slow moments then fall on both rather than on whichever ran second.
+    rmdata_s = lerobot_s = float("inf")
+    for i in range(repeats):
+        t = time.perf_counter()
+        summary = export_lerobot(replace(cfg, out=work / f"rmdata-{i}"))
+        rmdata_s = min(rmdata_s, time.perf_counter() - t)
+        assert summary.items == frames, (summary.items, frames)
+        t = time.perf_counter()
+        _plain_loop(episodes, features, work / f"lerobot-{i}", cfg)
+        lerobot_s = min(lerobot_s, time.perf_counter() - t)
     rmdata_fps, lerobot_fps = frames / rmdata_s, frames / lerobot_s
     return {"rmdata_fps": rmdata_fps, "lerobot_fps": lerobot_fps, "ratio": rmdata_fps / lerobot_fps,
             "frames": float(frames), "episodes": float(len(episodes)), "read_s": read_s, "rmdata_s": rmdata_s,

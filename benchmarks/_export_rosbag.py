@@ -6,7 +6,8 @@ chunks, metadata version 8, the episode's metadata as custom data and a latched 
 rosbags and numpy/scipy only; rmdata is used just to read the episodes back (``episode_files`` + ``load_episode``),
 which both sides do. What the plain loop leaves out is what the export adds: the source-id hash of each file, the
 fsync of each bag and the rename into place, the export marker and the skip check. Each side runs once untimed (the
-typestore's serialisers compile on first use), then ``repeats`` times into fresh folders; the best time counts. After
+typestore's serialisers compile on first use), then the two take turns ``repeats`` times into fresh folders; each
+side's best time counts. After
 timing, both outputs are read back with rosbags' AnyReader and must hold byte-identical messages, or ``run`` raises.
 
     .venv/bin/python benchmarks/_export_rosbag.py   # ~5 test episodes of ~6 rounds, prints the dict
@@ -184,10 +185,12 @@ def run(source_dir: Path, work: Path, repeats: int = 5) -> dict:
         episodes = [ep for ep in (load_episode(p) for p in episode_files(source_dir)) if ep.meta.success]
         return _plain_export(episodes, out, ts)
 
-    best: dict[str, tuple[float, int]] = {}
-    for name, fn in (("rmdata", rmdata_run), ("plain", plain_run)):
+    sides = (("rmdata", rmdata_run), ("plain", plain_run))
+    for name, fn in sides:
         fn(work / f"{name}-warmup")
-        for i in range(repeats):
+    best: dict[str, tuple[float, int]] = {}
+    for i in range(repeats):  # taking turns, so that a slow moment of a shared machine falls on both sides
+        for name, fn in sides:
             start = time.perf_counter()
             n = fn(work / f"{name}-{i}")
             elapsed = time.perf_counter() - start

@@ -82,6 +82,14 @@ def _unit_or_none(v: np.ndarray) -> np.ndarray | None:
     return v / n
 
 
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b of two 3-vectors: the very products and differences np.cross computes (so the same bits), without its
+    general-shape set-up, which costs ~20 times the arithmetic on one pair (rotations are built per part per round)."""
+    a0, a1, a2 = np.asarray(a, dtype=np.float64).reshape(3).tolist()
+    b0, b1, b2 = np.asarray(b, dtype=np.float64).reshape(3).tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def rotation_xy(x_axis: np.ndarray, y_hint: np.ndarray) -> np.ndarray:
     """Right-handed rotation matrix (columns = local x, y, z in the world) with local x along ``x_axis`` and local y
     as close to ``y_hint`` as orthogonality allows; z = x × y. Degenerate input falls back to identity / any
@@ -93,9 +101,9 @@ def rotation_xy(x_axis: np.ndarray, y_hint: np.ndarray) -> np.ndarray:
     if y is None:
         # Any perpendicular: cross with the world axis least aligned with x.
         seed = np.eye(3)[int(np.argmin(np.abs(x)))]
-        y = _unit_or_none(np.cross(x, seed))
+        y = _unit_or_none(cross3(x, seed))
         assert y is not None
-    return np.stack([x, y, np.cross(x, y)], axis=1)
+    return np.stack([x, y, cross3(x, y)], axis=1)
 
 
 def quat_xyzw(R: np.ndarray) -> Quaternion:
@@ -173,7 +181,7 @@ def gripper_rotation(gripper: GripperPose) -> np.ndarray:
     """
     Rzy = rotation_xy(gripper.longitudinal, gripper.binormal)  # columns: l, b', l × b'
     z, y = Rzy[:, 0], Rzy[:, 1]
-    return np.stack([np.cross(y, z), y, z], axis=1)
+    return np.stack([cross3(y, z), y, z], axis=1)
 
 
 def gripper_transforms(gripper: GripperPose, t_ns: int) -> FrameTransforms:

@@ -75,10 +75,12 @@ def _folded_turns(episode: Episode) -> list[tuple[str, str]]:
 def _pixels(image: Image) -> np.ndarray:
     import cv2
 
-    bgr = cv2.imdecode(np.frombuffer(image.data, np.uint8), cv2.IMREAD_COLOR)
-    if bgr is None:
+    # Decoded straight to RGB: the same pixels as BGR reversed, without a copy under the GIL (the export decodes in
+    # a thread beside LeRobot's writer).
+    rgb = cv2.imdecode(np.frombuffer(image.data, np.uint8), cv2.IMREAD_COLOR_RGB)
+    if rgb is None:
         raise EpisodeFormatError(f"an image of camera {image.camera} does not decode as {image.format}")
-    return np.ascontiguousarray(bgr[..., ::-1])
+    return rgb
 
 
 def episode_frames(episode: Episode, features: dict[str, dict]) -> Iterator[dict[str, Any]]:

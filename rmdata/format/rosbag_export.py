@@ -39,7 +39,6 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rmdata.axes import matrix_to_quat_wxyz
 from rmdata.errors import ConfigError
 from rmdata.format import foxglove_msgs as fm
 from rmdata.format.durable import fsync_path, fsync_tree
@@ -51,7 +50,7 @@ from rmdata.format.export import (
     progress_bar,
     selected_files,
 )
-from rmdata.records import Episode, GripperPose, Image, Part, Round, SceneInfo
+from rmdata.records import Episode, GripperPose, Image, Part, Round
 
 if TYPE_CHECKING:
     from rosbags.typesys.store import Typestore
@@ -95,7 +94,6 @@ class RosbagExportConfig:
     kind: str
     overwrite: bool = False
     progress: bool = False
-    workers: int = 2  # bags written at once (threads)
 
 
 # ------------------------------------------------------------------------------------------------ typestores
@@ -173,56 +171,54 @@ def _vector(b: MessageBuilder, v: np.ndarray, msgtype: str = "geometry_msgs/msg/
     return b.new(msgtype, x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
 
-def _quaternion(b: MessageBuilder, R: np.ndarray) -> Any:
-    w, x, y, z = (float(c) for c in matrix_to_quat_wxyz(R))
+def _quaternion(b: MessageBuilder, q_xyzw: np.ndarray) -> Any:
+    x, y, z, w = (float(c) for c in q_xyzw)
     return b.new("geometry_msgs/msg/Quaternion", x=x, y=y, z=z, w=w)
 
 
-def compressed_image(b: MessageBuilder, image: Image, t_ns: int) -> Any:
-    """The stored bytes, not re-encoded; format "jpeg"/"png" as stored; frame_id the camera's name."""
-    return b.new(IMAGE_T, header=header(b, t_ns, image.camera), format=image.format,
-                 data=np.frombuffer(image.data, dtype=np.uint8))
+def quaternions(rotations: list[np.ndarray]) -> np.ndarray:
+    """(x, y, z, w) of each rotation matrix, in one scipy call: its per-call cost is most of a marker's, and the
+    values are those of one call per matrix."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(np.stack(rotations)).as_quat() if rotations else np.zeros((0, 4))
 
 
-def camera_info(b: MessageBuilder, image: Image, t_ns: int) -> Any:
+def compressed_image(b: MessageBuilder, image: Image, hdr: Any) -> Any:
+    """The stored bytes, not re-encoded; format "jpeg"/"png" as stored; ``hdr`` framed in the camera's name."""
+    return b.new(IMAGE_T, header=hdr, format=image.format, data=np.frombuffer(image.data, dtype=np.uint8))
+
+
+def camera_info(b: MessageBuilder, image: Image, hdr: Any) -> Any:
     """The camera's image size, uncalibrated.
 
     An episode stores the encoded frame with its width, height and camera name, not the intrinsics K the simulator's
     Observation had (nor the camera's pose). ROS's convention for an uncalibrated camera is D, K, R, P left zero
     (and no distortion model), so that is what is written rather than made-up numbers.
     """
-    return b.new(CAMERA_INFO_T, header=header(b, t_ns, image.camera), height=int(image.height),
-                 width=int(image.width), distortion_model="", d=np.zeros(0), k=np.zeros(9), r=np.zeros(9),
-                 p=np.zeros(12))
+    return b.new(CAMERA_INFO_T, header=hdr, height=int(image.height), width=int(image.width), distortion_model="",
+                 d=np.zeros(0), k=np.zeros(9), r=np.zeros(9), p=np.zeros(12))
 
 
-def _transform(b: MessageBuilder, pose: GripperPose, child: str, t_ns: int) -> Any:
-    # The TCP frame: z = longitudinal (pointing), y = binormal (finger opening), x = y × z, as axes.frame_from_axes;
-    # gripper_rotation builds the same frame but orthogonalises y and survives a degenerate axis.
-    tf = b.new("geometry_msgs/msg/Transform", translation=_vector(b, pose.position),
-               rotation=_quaternion(b, fm.gripper_rotation(pose)))
-    return b.new("geometry_msgs/msg/TransformStamped", header=header(b, t_ns, WORLD_FRAME), child_frame_id=child,
-                 transform=tf)
-
-
-def transforms(b: MessageBuilder, r: Round, t_ns: int) -> Any:
+def _tf_poses(r: Round) -> list[tuple[str, GripperPose]]:
     """world -> gripper (where the gripper is this round) and, when the ACTION parsed, world -> goal (where it was
     told to go: a goal pose has the gripper's axes, so it gets the same frame convention)."""
-    tfs = [_transform(b, r.scene.gripper, GRIPPER_FRAME, t_ns)]
+    poses = [(GRIPPER_FRAME, r.scene.gripper)]
     if r.action is not None:
-        goal = GripperPose(r.action.position, r.action.longitudinal, r.action.binormal, bool(r.action.gripper))
-        tfs.append(_transform(b, goal, GOAL_FRAME, t_ns))
-    return b.new(TF_T, transforms=tfs)
+        a = r.action
+        poses.append((GOAL_FRAME, GripperPose(a.position, a.longitudinal, a.binormal, bool(a.gripper))))
+    return poses
 
 
-def _marker(b: MessageBuilder, part: Part, marker_id: int, kind: int, t_ns: int, centre: np.ndarray, q: np.ndarray,
-            scale: np.ndarray, rgba: tuple[float, float, float, float]) -> Any:
-    x, y, z, w = (float(c) for c in q)
-    pose = b.new("geometry_msgs/msg/Pose", position=_vector(b, centre, "geometry_msgs/msg/Point"),
-                 orientation=b.new("geometry_msgs/msg/Quaternion", x=x, y=y, z=z, w=w))
-    return b.new("visualization_msgs/msg/Marker", header=header(b, t_ns, WORLD_FRAME), ns=part.name, id=marker_id,
-                 type=kind, action=0, pose=pose, scale=_vector(b, scale),
-                 color=b.new("std_msgs/msg/ColorRGBA", r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3]))
+def transforms(b: MessageBuilder, poses: list[tuple[str, GripperPose]], quats: np.ndarray, world: Any) -> Any:
+    """The TFMessage of ``poses`` (child frame, pose), ``quats`` their rotations' quaternions. The TCP frame:
+    z = longitudinal (pointing), y = binormal (finger opening), x = y × z, as axes.frame_from_axes;
+    gripper_rotation builds the same frame but orthogonalises y and survives a degenerate axis."""
+    return b.new(TF_T, transforms=[
+        b.new("geometry_msgs/msg/TransformStamped", header=world, child_frame_id=child,
+              transform=b.new("geometry_msgs/msg/Transform", translation=_vector(b, pose.position),
+                              rotation=_quaternion(b, q)))
+        for (child, pose), q in zip(poses, quats, strict=True)])
 
 
 def _part_marker_specs(part: Part, index: int) -> list[tuple[int, int, np.ndarray, np.ndarray, tuple]]:
@@ -236,24 +232,23 @@ def _part_marker_specs(part: Part, index: int) -> list[tuple[int, int, np.ndarra
     # ARROW points along its local +x; scale = (length, shaft diameter, head diameter).
     length = max(0.03, 0.5 * float(np.max(size)) + 0.02)
     scale = np.array([length, 0.06 * length, 0.14 * length])
+    up = np.array([0.0, 0.0, 1.0])
     for k, axis in enumerate(PART_AXES, start=1):
-        out.append((k, ARROW, fm.rotation_xy(getattr(part, axis), np.array([0.0, 0.0, 1.0])), scale,
-                    (*fm.AXIS_COLOURS[axis], 1.0)))
+        out.append((k, ARROW, fm.rotation_xy(getattr(part, axis), up), scale, (*fm.AXIS_COLOURS[axis], 1.0)))
     return out
 
 
-def marker_array(b: MessageBuilder, scene: SceneInfo, t_ns: int) -> Any:
+def marker_array(b: MessageBuilder, specs: list[tuple[Part, tuple]], quats: np.ndarray, world: Any) -> Any:
     """Every part's markers (ns = part name, ids 0-3: the same part keeps its markers from round to round, so rviz
-    updates them in place). The round's rotations become quaternions in one call: scipy's per-call cost is most of
-    a marker's (the values are those of one call per matrix)."""
-    from scipy.spatial.transform import Rotation
-
-    specs = [(p, spec) for i, p in enumerate(scene.parts) for spec in _part_marker_specs(p, i)]
-    if not specs:
-        return b.new(MARKERS_T, markers=[])
-    quats = Rotation.from_matrix(np.stack([spec[2] for _, spec in specs])).as_quat()  # x, y, z, w
-    return b.new(MARKERS_T, markers=[_marker(b, p, mid, kind, t_ns, p.center, q, scale, rgba)
-                                     for (p, (mid, kind, _, scale, rgba)), q in zip(specs, quats, strict=True)])
+    updates them in place); ``specs`` are (part, ``_part_marker_specs`` row), ``quats`` their rotations'."""
+    markers = []
+    for (part, (mid, kind, _, scale, rgba)), q in zip(specs, quats, strict=True):
+        pose = b.new("geometry_msgs/msg/Pose", position=_vector(b, part.center, "geometry_msgs/msg/Point"),
+                     orientation=_quaternion(b, q))
+        markers.append(b.new("visualization_msgs/msg/Marker", header=world, ns=part.name, id=mid, type=kind,
+                             action=0, pose=pose, scale=_vector(b, scale),
+                             color=b.new("std_msgs/msg/ColorRGBA", r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])))
+    return b.new(MARKERS_T, markers=markers)
 
 
 def json_text(payload: Any) -> str:
@@ -262,11 +257,17 @@ def json_text(payload: Any) -> str:
 
 def round_messages(b: MessageBuilder, r: Round, t_ns: int) -> Iterator[tuple[str, str, Any]]:
     """(topic, type, message) of one round, every one stamped ``t_ns``."""
+    # Messages are never changed once built, so the round's messages share one header per frame.
     if r.image is not None:
-        yield IMAGE_TOPIC, IMAGE_T, compressed_image(b, r.image, t_ns)
-        yield CAMERA_INFO_TOPIC, CAMERA_INFO_T, camera_info(b, r.image, t_ns)
-    yield TF_TOPIC, TF_T, transforms(b, r, t_ns)
-    yield PARTS_TOPIC, MARKERS_T, marker_array(b, r.scene, t_ns)
+        camera = header(b, t_ns, r.image.camera)
+        yield IMAGE_TOPIC, IMAGE_T, compressed_image(b, r.image, camera)
+        yield CAMERA_INFO_TOPIC, CAMERA_INFO_T, camera_info(b, r.image, camera)
+    world = header(b, t_ns, WORLD_FRAME)
+    poses = _tf_poses(r)
+    specs = [(p, spec) for i, p in enumerate(r.scene.parts) for spec in _part_marker_specs(p, i)]
+    quats = quaternions([fm.gripper_rotation(pose) for _, pose in poses] + [spec[2] for _, spec in specs])
+    yield TF_TOPIC, TF_T, transforms(b, poses, quats[:len(poses)], world)
+    yield PARTS_TOPIC, MARKERS_T, marker_array(b, specs, quats[len(poses):], world)
     for channel, payload in fm.round_json(r):
         if channel in STRING_TOPICS:
             yield STRING_TOPICS[channel], STRING_T, b.new(STRING_T, data=json_text(payload))
@@ -312,6 +313,17 @@ def _open_writer(kind: str, path: Path, src: SourceEpisode) -> tuple[Any, dict[s
     return w1, {"latching": 1}
 
 
+@cache
+def _definition(kind: str, msgtype: str) -> dict[str, str]:
+    """The message definition and hash rosbags' ``add_connection`` would derive from the typestore, derived once per
+    type instead of once per connection of every bag (they are the same strings: rosbags' own functions)."""
+    ts = typestore(kind)
+    if kind == "rosbag2":
+        return {"msgdef": ts.generate_msgdef(msgtype, ros_version=2)[0], "rihs01": ts.hash_rihs01(msgtype)}
+    msgdef, md5sum = ts.generate_msgdef(msgtype)
+    return {"msgdef": msgdef, "md5sum": md5sum}
+
+
 def write_bag(kind: str, path: Path, src: SourceEpisode) -> int:
     """Write the bag of ``src`` at ``path`` (which must not exist); returns the number of messages."""
     ts = typestore(kind)
@@ -325,7 +337,8 @@ def write_bag(kind: str, path: Path, src: SourceEpisode) -> int:
             if conn is None:
                 # The episode message is latched, so that a player hands it to late subscribers too.
                 opts = latched if topic == EPISODE_TOPIC else {}
-                conn = connections[topic] = writer.add_connection(topic, msgtype, typestore=ts, **opts)
+                conn = connections[topic] = writer.add_connection(topic, msgtype, **_definition(kind, msgtype),
+                                                                  **opts)
             writer.write(conn, t, serialize(msg, msgtype))
             n += 1
     return n
@@ -340,8 +353,9 @@ def bag_name(src: SourceEpisode, kind: str) -> str:
     return stem + (".bag" if kind == "rosbag1" else "")
 
 
-def _export_one(cfg: RosbagExportConfig, src: SourceEpisode) -> int | None:
-    """Write one episode's bag and rename it into place; None when it is already there (and not overwritten)."""
+def _write_partial(cfg: RosbagExportConfig, src: SourceEpisode) -> tuple[Path, Path, int] | None:
+    """Write one episode's bag inside a hidden work folder of the output: (work folder, final path, messages), or
+    None when the bag is already there (and not overwritten)."""
     out = Path(cfg.out)
     final = out / bag_name(src, cfg.kind)
     if final.exists() and not cfg.overwrite:
@@ -352,15 +366,22 @@ def _export_one(cfg: RosbagExportConfig, src: SourceEpisode) -> int | None:
     shutil.rmtree(work, ignore_errors=True)  # a leftover of this very process id: nothing else writes there
     work.mkdir()
     try:
-        n = write_bag(cfg.kind, work / final.name, src)
+        return work, final, write_bag(cfg.kind, work / final.name, src)
+    except BaseException:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+
+
+def _publish(work: Path, final: Path) -> None:
+    """Make the finished bag in ``work`` durable and rename it to ``final`` (atomic), then drop ``work``."""
+    try:
         fsync_tree(work / final.name)
         if final.is_dir():  # overwrite of a bag folder: no folder can be renamed over a non-empty one
             os.rename(final, work / "replaced")
         os.replace(work / final.name, final)  # atomic; for a .bag file it also replaces the old one in one step
-        fsync_path(out)
+        fsync_path(final.parent)
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    return n
 
 
 # ------------------------------------------------------------------------------------------------ the export
@@ -408,34 +429,39 @@ def export_rosbag(cfg: RosbagExportConfig) -> ExportSummary:
     summary = ExportSummary(target=cfg.kind, out=out, item_name="messages",
                             extra={"compression": _COMPRESSION[cfg.kind]})
     start = time.perf_counter()
-    # Bags are independent: a few threads write them at once. The serialisation is Python, but zstd/LZ4 and the
-    # fsync that makes a finished bag durable release the GIL, so one bag's waits overlap another's work. Episodes
-    # are read in this thread, in order, at most 2 x workers ahead of the writers.
-    pending: deque[Future] = deque()
+    # The bags are built in this thread, one after another: building is Python, and threads building bags side by
+    # side only took turns at the GIL (measured slower than one). What waits on the disk, the fsync and rename that
+    # publish a finished bag, runs in one background thread meanwhile, at most two bags behind.
+    publishing: deque[tuple[Future, int]] = deque()
 
     def settle(bar, task) -> None:
-        n = pending.popleft().result()  # re-raises a writer's error here
-        if n is None:
-            summary.skipped += 1
-        else:
-            summary.episodes += 1
-            summary.items += n
-        rate = summary.items / max(time.perf_counter() - start, 1e-9)
-        bar.update(task, advance=1, rate=f"{rate:.0f} msg/s")
+        future, n = publishing.popleft()
+        future.result()  # re-raises a publishing error here
+        summary.episodes += 1
+        summary.items += n
+        bar.update(task, advance=1, rate=f"{summary.items / max(time.perf_counter() - start, 1e-9):.0f} msg/s")
 
-    with progress_bar(cfg.progress) as bar, ThreadPoolExecutor(max_workers=max(1, cfg.workers)) as pool:
+    with progress_bar(cfg.progress) as bar, ThreadPoolExecutor(max_workers=1) as publisher:
         task = bar.add_task(cfg.kind, total=len(files), rate="")
-        # One file at a time through iter_selected, so that the bar moves over episodes the filters drop too.
-        for path in files:
-            srcs = list(iter_selected(cfg.selection, [path]))
-            if not srcs:
-                bar.update(task, advance=1)
-            for src in srcs:
-                pending.append(pool.submit(_export_one, cfg, src))
-                if len(pending) > 2 * max(1, cfg.workers):
-                    settle(bar, task)
-        while pending:
-            settle(bar, task)
+        try:
+            # One file at a time through iter_selected, so that the bar moves over episodes the filters drop too.
+            for path in files:
+                srcs = list(iter_selected(cfg.selection, [path]))
+                if not srcs:
+                    bar.update(task, advance=1)
+                for src in srcs:
+                    written = _write_partial(cfg, src)
+                    if written is None:
+                        summary.skipped += 1
+                        bar.update(task, advance=1)
+                        continue
+                    work, final, n = written
+                    publishing.append((publisher.submit(_publish, work, final), n))
+                    if len(publishing) > 2:
+                        settle(bar, task)
+        finally:
+            while publishing:  # every bag written is published (or its error raised) before the export returns
+                settle(bar, task)
     summary.seconds = time.perf_counter() - start
     return summary
 
