@@ -113,7 +113,7 @@ def _segment_db(args: argparse.Namespace) -> int:
                           views=tuple(v for v in args.view.split(",") if v), min_pixels=args.min_pixels,
                           hover=not args.no_hover, query_seeds=args.query_seeds,
                           held_out_parts=tuple(p.strip() for p in args.held_out.split(",") if p.strip()),
-                          append=args.append, progress=not args.no_progress)
+                          image_format=args.image_format, append=args.append, progress=not args.no_progress)
         print("\n".join(build_database(cfg).lines()))
         return EXIT_OK
     if args.db_command == "add":
@@ -448,13 +448,16 @@ def build_parser() -> argparse.ArgumentParser:
     dbb.add_argument("--seeds", type=int, default=4, help="reset seeds per task and view (default %(default)s)")
     dbb.add_argument("--seed", type=int, default=0, help="first support seed (queries start 10000 later)")
     dbb.add_argument("--image-size", type=int, default=256, help="camera resolution (default %(default)s)")
+    dbb.add_argument("--image-format", choices=("jpeg", "png"), default="jpeg",
+                     help="how support images are stored (default %(default)s: a quarter of PNG's size; masks are PNG)")
     dbb.add_argument("--view", default="", help="camera views, comma-separated (default: every view of a task)")
     dbb.add_argument("--min-pixels", type=int, default=64,
                      help="a part covering fewer pixels in a frame gets no support from it (default %(default)s)")
     dbb.add_argument("--no-hover", action="store_true",
                      help="only the reset frames (default: also one with the gripper above the manipulated part)")
     dbb.add_argument("--query-seeds", type=int, default=4, help="held-out query seeds per task and view")
-    dbb.add_argument("--held-out", default="", help="part names given no supports (evaluated as unseen parts)")
+    dbb.add_argument("--held-out", default="", help="part names training leaves out (evaluated as unseen parts; their "
+                     "supports stay, as a few-shot test hands them)")
     dbb.add_argument("--append", action="store_true", help="add to an existing database")
     dbb.add_argument("--no-progress", action="store_true", help="no progress lines")
     for q in (da, dc, df, dbb):

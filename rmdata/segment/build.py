@@ -13,14 +13,16 @@ neither camera poses nor lighting, so neither is varied here.
 The held-out split goes beside the database, in ``ROOT/queries.json`` (``load_database`` ignores files the index
 does not name)::
 
-    {"schema_version": 1, "kind": "rmdata.support_queries", "image_size": 256, "held_out_parts": ["drawer handle"],
+    {"schema_version": 1, "kind": "rmdata.support_queries", "image_size": 256, "held_out_parts": ["orange"],
      "support_seeds": {"first": 0, "count": 4},
      "queries": [{"task": "open_drawer", "view": "default", "seed": 10000,
                   "parts": ["drawer handle", "drawer front", "cabinet"]}, ...]}
 
-Query seeds (``query_first_seed`` on, by default ``first_seed + QUERY_SEED_OFFSET``) are never support seeds; parts in
-``held_out_parts`` get no supports at all and are still listed in the queries, to measure how a segmenter does on a
-part it has never seen. Nothing is rendered for the queries: an evaluation resets the same tasks with those seeds.
+Query seeds (``query_first_seed`` on, by default ``first_seed + QUERY_SEED_OFFSET``) are never support seeds. Parts in
+``held_out_parts`` get their supports like any other (a few-shot segmenter is handed supports of a part it never
+trained on: that is the test) and are listed in queries.json, which training reads to leave them out, so that an
+evaluation measures how the segmenter does on parts it has never learnt from. Nothing is rendered for the queries:
+an evaluation resets the same tasks with those seeds.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ import numpy as np
 from rmdata.errors import ConfigError
 from rmdata.format.durable import write_text_atomic
 from rmdata.records import GoalPose, Part, SceneInfo
-from rmdata.segment.database import INDEX_NAME, SCHEMA_VERSION, add_pair_arrays, load_database
+from rmdata.segment.database import IMAGE_FORMATS, INDEX_NAME, SCHEMA_VERSION, add_pair_arrays, load_database
 from rmdata.segment.text import match_key
 from rmdata.sim.tasks import TASKS, get_task
 
@@ -46,7 +48,6 @@ QUERIES_KIND = "rmdata.support_queries"
 QUERY_SEED_OFFSET = 10_000  # default first query seed: first_seed + this, far past any support seed
 HOVER_CLEARANCE = 0.05  # m between the top of the manipulated part's box and the gripper's target
 # Why a part of a frame gave no pair (BuildSummary.skipped counts them).
-HELD_OUT = "held out"
 NOT_IN_VIEW = "not in view"
 TOO_SMALL = "under min_pixels"
 # The last word of an "<object> <part>" name (the task registry's convention); other two-word names are
@@ -72,7 +73,8 @@ class BuildConfig:
     hover: bool = True  # per seed, also the frame after a move to HOVER_CLEARANCE above the manipulated part
     query_seeds: int = 4  # held-out seeds per task and view listed in queries.json (0: none)
     query_first_seed: int | None = None  # None = first_seed + QUERY_SEED_OFFSET
-    held_out_parts: tuple[str, ...] = ()  # part names given no supports, listed in queries.json for evaluation
+    held_out_parts: tuple[str, ...] = ()  # part names training leaves out (queries.json lists them); supports kept
+    image_format: str = "jpeg"  # the support images ("png" lossless; masks are PNG either way)
     append: bool = False  # add to a database already in ``out`` (refused otherwise: a rerun would double it)
     progress: bool = True  # one line per task and view on stderr
 
@@ -156,6 +158,8 @@ def _plan(cfg: BuildConfig) -> list[tuple[str, str]]:
     for fld, least in (("seeds", 1), ("min_pixels", 1), ("query_seeds", 0)):
         if getattr(cfg, fld) < least:
             problems.append(f"{fld} must be at least {least}, not {getattr(cfg, fld)}")
+    if cfg.image_format not in IMAGE_FORMATS:
+        problems.append(f"image_format must be one of {', '.join(IMAGE_FORMATS)}, not {cfg.image_format!r}")
     if not 32 <= cfg.image_size <= 2048:
         problems.append(f"image_size must be between 32 and 2048, not {cfg.image_size}")
     plan = []
@@ -186,7 +190,7 @@ def _query_first(cfg: BuildConfig) -> int:
 
 def _check_out(cfg: BuildConfig, plan: list[tuple[str, str]]) -> None:
     """Refuse a database already in ``out`` unless appending; when appending, refuse one whose supports would break
-    the split (a held-out part with supports, a query seed already a support's)."""
+    the split (a query seed already a support's)."""
     out = Path(cfg.out)
     if not (out / INDEX_NAME).exists():
         return
@@ -194,7 +198,7 @@ def _check_out(cfg: BuildConfig, plan: list[tuple[str, str]]) -> None:
         raise ConfigError(f"{out} holds a support database already; choose another folder, or append=True to add "
                           f"this build's pairs to it")
     db = load_database(out)
-    problems = [f"held-out part {p!r} has supports in it" for p in cfg.held_out_parts if db.get(p) is not None]
+    problems = []
     used = {(pair.source, pair.camera, pair.seed) for e in db for pair in e.pairs}
     q0 = _query_first(cfg)
     clash = sorted({(t, v, s) for t, v in plan for s in range(q0, q0 + cfg.query_seeds) if (t, v, s) in used})
@@ -235,7 +239,6 @@ def _frames(sim, entry, seed: int, hover: bool):
 def _build_view(cfg: BuildConfig, task: str, view: str, synonyms_by_part: dict[str, tuple[str, ...]],
                 pairs: Counter, skipped: dict[str, Counter]) -> int:
     entry = get_task(task)
-    held = set(cfg.held_out_parts)
     sim = entry.make(image_size=cfg.image_size, scene_source="points", view=view)
     frames = 0
     try:
@@ -244,13 +247,12 @@ def _build_view(cfg: BuildConfig, task: str, view: str, synonyms_by_part: dict[s
                 frames += 1
                 for name, mask in sim.part_masks(obs).items():
                     n = int(np.count_nonzero(mask))
-                    reason = HELD_OUT if name in held else NOT_IN_VIEW if n == 0 else \
-                        TOO_SMALL if n < cfg.min_pixels else None
+                    reason = NOT_IN_VIEW if n == 0 else TOO_SMALL if n < cfg.min_pixels else None
                     if reason:
                         skipped[name][reason] += 1
                         continue
                     add_pair_arrays(cfg.out, name, obs.rgb, mask, synonyms=synonyms_by_part[name], source=task,
-                                    camera=view, seed=seed)
+                                    camera=view, seed=seed, image_format=cfg.image_format)
                     pairs[name] += 1
     finally:
         sim.close()

@@ -9,7 +9,7 @@ On disk, one folder per part under the database root::
                                    {"schema_version": 1, "description": "drawer handle", "synonyms": ["drawer pull"],
                                     "pairs": [{"image": "0000.png", "mask": "0000_mask.png", "source": "user",
                                                "camera": null, "seed": null, "width": 640, "height": 480}, ...]}
-    ROOT/drawer_handle/0000.png          the support image: 8-bit RGB
+    ROOT/drawer_handle/0000.png          the support image: 8-bit RGB (PNG, or JPEG as 0000.jpg)
     ROOT/drawer_handle/0000_mask.png     its mask: 8-bit, one channel, only 0 and 255, at least one 255
 
 ``source`` is the task a simulator-built pair came from, or "user"; ``camera`` the camera's name and ``seed`` the
@@ -50,7 +50,9 @@ KIND = "rmdata.support_database"
 INDEX_NAME = "database.json"
 MANIFEST_NAME = "manifest.json"
 USER_SOURCE = "user"
-_PAIR_FILE = re.compile(r"^(\d{4,})(_mask)?\.png$")
+_PAIR_FILE = re.compile(r"^(\d{4,})(_mask)?\.(png|jpg)$")
+IMAGE_FORMATS = ("png", "jpeg")  # how a support image is stored; masks are always PNG (lossless: only 0 and 255)
+JPEG_QUALITY = 92
 _SHOWN_PROBLEMS = 3  # how many problems an error's one-line message spells out; ``problems`` holds them all
 
 
@@ -454,7 +456,7 @@ def _check_names(root: Path, listed: list[tuple[str, str]], entry: PartEntry) ->
 
 
 def _add(root: Path, description: str, rgb: np.ndarray, mask: np.ndarray, synonyms: tuple[str, ...], source: str,
-         camera: str | None, seed: int | None) -> SupportPair:
+         camera: str | None, seed: int | None, image_format: str) -> SupportPair:
     if not root.is_dir():
         root.mkdir(parents=True)
         fsync_path(root.parent)
@@ -468,9 +470,11 @@ def _add(root: Path, description: str, rgb: np.ndarray, mask: np.ndarray, synony
         folder.mkdir()
         fsync_path(root)  # the new folder's own name, so that the files inside cannot outlive it
     n = _next_number(folder, entry.pairs)
-    pair = SupportPair(folder / f"{n:04d}.png", folder / f"{n:04d}_mask.png", source, camera,
+    jpeg = image_format == "jpeg"
+    pair = SupportPair(folder / f"{n:04d}.{'jpg' if jpeg else 'png'}", folder / f"{n:04d}_mask.png", source, camera,
                        None if seed is None else int(seed), int(rgb.shape[1]), int(rgb.shape[0]))
-    _publish({pair.image: images.encode_png(rgb), pair.mask: images.encode_png(mask.astype(np.uint8) * 255)})
+    image = images.encode_jpeg(rgb, JPEG_QUALITY) if jpeg else images.encode_png(rgb)
+    _publish({pair.image: image, pair.mask: images.encode_png(mask.astype(np.uint8) * 255)})
     _write_manifest(root, PartEntry(description, entry.synonyms, (*entry.pairs, pair), entry.folder))
     if not is_listed:
         _write_index(root, [*listed, (description, entry.folder)])
@@ -479,9 +483,11 @@ def _add(root: Path, description: str, rgb: np.ndarray, mask: np.ndarray, synony
 
 def add_pair_arrays(root: Path | str, description: str, rgb: np.ndarray, mask: np.ndarray, *,
                     synonyms: Iterable[str] = (), source: str = USER_SOURCE, camera: str | None = None,
-                    seed: int | None = None) -> SupportPair:
+                    seed: int | None = None, image_format: str = "png") -> SupportPair:
     """Add one support pair from arrays: ``rgb`` (H, W, 3) uint8 in RGB order, ``mask`` (H, W) bool, or uint8 grey
-    thresholded at 127 (values above it are the part). Creates the part (and the database) if new and adds
+    thresholded at 127 (values above it are the part). ``image_format`` "png" keeps the image lossless, "jpeg"
+    (quality ``JPEG_QUALITY``) a quarter of the size for rendered frames. Creates the part (and the database) if new
+    and adds
     ``synonyms`` the part does not have yet. Refuses, with every problem at once (DatabaseError), a mask of another
     size than the image, an empty mask, bad metadata, or names another part answers to. Crash-safe (module doc)."""
     if isinstance(synonyms, str):  # tuple("drawer pull") would make every letter a synonym
@@ -489,13 +495,15 @@ def add_pair_arrays(root: Path | str, description: str, rgb: np.ndarray, mask: n
                             f"one string ({synonyms!r})")
     synonyms = tuple(synonyms)
     problems = _metadata_problems(description, synonyms, source, camera, seed) + images.rgb_problems(rgb)
+    if image_format not in IMAGE_FORMATS:
+        problems.append(f"image_format must be one of {', '.join(IMAGE_FORMATS)}, not {image_format!r}")
     binary, mask_problems = images.as_binary_mask(mask)
     problems += mask_problems
     if binary is not None and isinstance(rgb, np.ndarray) and rgb.ndim >= 2 and binary.shape != rgb.shape[:2]:
         problems.append(f"mask is {binary.shape[1]}x{binary.shape[0]}, the image is {rgb.shape[1]}x{rgb.shape[0]}")
     if problems:
         raise _error(f"cannot add a support pair for {description!r}", problems)
-    return _add(Path(root), description, rgb, binary, synonyms, source, camera, seed)
+    return _add(Path(root), description, rgb, binary, synonyms, source, camera, seed, image_format)
 
 
 def add_pair(root: Path | str, description: str, image_path: Path | str, mask_path: Path | str, *,

@@ -122,6 +122,16 @@ def grey_mask_from_file(path: Path) -> tuple[np.ndarray | None, list[str]]:
     return mask, []
 
 
+def encode_jpeg(rgb: np.ndarray, quality: int) -> bytes:
+    """An RGB image (H, W, 3) as JPEG bytes."""
+    import cv2
+
+    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise RuntimeError("JPEG encoding failed")
+    return buf.tobytes()
+
+
 def encode_png(array: np.ndarray) -> bytes:
     """An RGB image (H, W, 3) or a single-channel mask (H, W) as PNG bytes."""
     import cv2
@@ -133,5 +143,5 @@ def encode_png(array: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-__all__ = ["MASK_THRESHOLD", "as_binary_mask", "encode_png", "grey_mask_from_file", "read_rgb", "read_stored_mask",
-           "rgb_problems", "stored_mask_problems"]
+__all__ = ["MASK_THRESHOLD", "as_binary_mask", "encode_jpeg", "encode_png", "grey_mask_from_file", "read_rgb",
+           "read_stored_mask", "rgb_problems", "stored_mask_problems"]

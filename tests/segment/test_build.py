@@ -12,7 +12,6 @@ import pytest
 
 from rmdata.errors import ConfigError
 from rmdata.segment.build import (
-    HELD_OUT,
     QUERIES_NAME,
     TOO_SMALL,
     BuildConfig,
@@ -37,7 +36,8 @@ def _views(task: str) -> tuple[str, ...]:
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
     out = tmp_path_factory.mktemp("support_db")
-    summary = build_database(BuildConfig(out=out, tasks=(MS, MW), seeds=SEEDS, progress=False))
+    # PNG: the test below compares the stored pixels with a fresh render, exactly
+    summary = build_database(BuildConfig(out=out, tasks=(MS, MW), seeds=SEEDS, image_format="png", progress=False))
     return out, summary
 
 
@@ -122,17 +122,27 @@ def _fake_config(out: Path, **kw) -> BuildConfig:
     return BuildConfig(out=out, progress=False, **options)
 
 
-def test_held_out_parts_get_no_supports_and_stay_in_the_queries(fake_task, tmp_path):
+def test_held_out_parts_keep_their_supports_and_are_listed_in_the_queries(fake_task, tmp_path):
     summary = build_database(_fake_config(tmp_path, held_out_parts=("green cube",)))
     db = load_database(tmp_path)
-    assert db.descriptions == ("red cube",)
-    assert summary.pairs == {"red cube": 3 * 2 * 2}  # seeds x views x (reset, hover)
-    assert summary.skipped == {"green cube": {HELD_OUT: 12}}
+    assert set(db.descriptions) == {"red cube", "green cube"}  # a few-shot test hands a held-out part's supports
+    assert summary.pairs == {"red cube": 3 * 2 * 2, "green cube": 12}  # seeds x views x (reset, hover)
+    assert summary.skipped == {}
     queries = json.loads((tmp_path / QUERIES_NAME).read_text())
     assert queries["held_out_parts"] == ["green cube"]
     assert [(q["view"], q["seed"]) for q in queries["queries"]] == [("a", 10000), ("a", 10001), ("b", 10000),
                                                                       ("b", 10001)]
     assert all(q["parts"] == ["red cube", "green cube"] for q in queries["queries"])
+
+
+def test_support_images_are_jpeg_by_default_and_masks_png(fake_task, tmp_path):
+    build_database(_fake_config(tmp_path, seeds=1, hover=False))
+    pairs = [p for e in load_database(tmp_path, check_pixels=True) for p in e.pairs]
+    assert pairs and {(p.image.suffix, p.mask.suffix) for p in pairs} == {(".jpg", ".png")}
+    rgb, mask = pairs[0].load()
+    assert rgb.shape == (*mask.shape, 3) and set(np.unique(mask)) <= {False, True}
+    with pytest.raises(ConfigError, match="image_format"):
+        build_database(_fake_config(tmp_path / "bad", image_format="webp"))
 
 
 def test_a_part_under_min_pixels_is_skipped_and_views_and_hover_choose_the_frames(fake_task, tmp_path):
@@ -148,8 +158,6 @@ def test_a_rebuild_is_refused_unless_appending_and_appending_keeps_the_split(fak
     build_database(_fake_config(tmp_path, seeds=1, hover=False))
     with pytest.raises(ConfigError, match="holds a support database already"):
         build_database(_fake_config(tmp_path, seeds=1))
-    with pytest.raises(ConfigError, match="held-out part 'red cube' has supports"):
-        build_database(_fake_config(tmp_path, seeds=1, first_seed=5, append=True, held_out_parts=("red cube",)))
     with pytest.raises(ConfigError, match="query seeds are support seeds"):
         build_database(_fake_config(tmp_path, seeds=1, first_seed=5, append=True, query_first_seed=0))
     summary = build_database(_fake_config(tmp_path, seeds=1, first_seed=5, append=True, hover=False))
