@@ -12,13 +12,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from rmdata.cli_help import AUDIT_HELP, EVAL_HELP, EXPORT_HELP
-from rmdata.errors import RmdataError
+from rmdata.cli_segment import add_segment_parsers
+from rmdata.errors import EXIT_FAIL, EXIT_OK, EXIT_USAGE, RmdataError
 from rmdata.version import __version__
 
 if TYPE_CHECKING:
     from rmdata.format.audit import AuditReport
 
-EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
 
 
 def _collect(args: argparse.Namespace) -> int:
@@ -99,41 +99,6 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 MAX_LISTED = 50
-
-def _segment_db(args: argparse.Namespace) -> int:
-    from rmdata.segment.database import add_pair, load_database, validate_database
-    from rmdata.segment.retrieval import find_part
-
-    root = Path(args.db)
-    if args.db_command == "build":
-        from rmdata.segment.build import BuildConfig, build_database
-
-        cfg = BuildConfig(out=root, tasks=tuple(t for t in args.tasks.split(",") if t), seeds=args.seeds,
-                          first_seed=args.seed, image_size=args.image_size,
-                          views=tuple(v for v in args.view.split(",") if v), min_pixels=args.min_pixels,
-                          hover=not args.no_hover, query_seeds=args.query_seeds,
-                          held_out_parts=tuple(p.strip() for p in args.held_out.split(",") if p.strip()),
-                          image_format=args.image_format, append=args.append, progress=not args.no_progress)
-        print("\n".join(build_database(cfg).lines()))
-        return EXIT_OK
-    if args.db_command == "add":
-        pair = add_pair(root, args.part, Path(args.image), Path(args.mask), synonyms=tuple(args.synonym))
-        print(f"added {pair.image} + {pair.mask} ({pair.width}x{pair.height}) to {args.part!r} in {root}")
-        return EXIT_OK
-    if args.db_command == "check":
-        problems = validate_database(root)
-        for problem in problems[:MAX_LISTED]:
-            print(f"{root}: {problem}")
-        if not problems:
-            db = load_database(root)
-            print(f"{root}: {len(db)} parts, {db.n_pairs} support pairs, no problem")
-        return EXIT_FAIL if problems else EXIT_OK
-    entry = find_part(load_database(root), args.query, strategy=args.strategy)
-    print(f"{entry.description}: {len(entry.pairs)} support pairs in {entry.folder}"
-          + (f" (synonyms: {', '.join(entry.synonyms)})" if entry.synonyms else ""))
-    return EXIT_OK
-  # problems of an export listed one by one
-
 
 def _validate(args: argparse.Namespace) -> int:
     from rmdata.format.store import validate_path
@@ -422,46 +387,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--json", action="store_true", help="print the report as JSON")
     rp.set_defaults(func=_replay)
 
-    sg = sub.add_parser("segment", help="part segmentation for real cameras: the support database")
-    sgs = sg.add_subparsers(dest="segment_command", metavar="WHAT", required=True)
-    dbp = sgs.add_parser("db", help="the support database: part descriptions -> support images with masks")
-    dbs = dbp.add_subparsers(dest="db_command", metavar="ACTION", required=True)
-    da = dbs.add_parser("add", help="add an image and its mask (grey, thresholded at 127) as a support of a part")
-    da.add_argument("db", help="the database folder (created when new)")
-    da.add_argument("--part", required=True, help='the part\'s description, e.g. "drawer handle"')
-    da.add_argument("--image", required=True, help="the RGB image file")
-    da.add_argument("--mask", required=True, help="the mask file: the part white on black, the image's size")
-    da.add_argument("--synonym", action="append", default=[], help="another name of the part (repeatable)")
-    dc = dbs.add_parser("check", help="check every pair (files, sizes, binary non-empty masks, names); exit 1 on "
-                                      "problems")
-    dc.add_argument("db", help="the database folder")
-    df = dbs.add_parser("find", help="which part a description retrieves (exit 1 and the nearest ones on a miss)")
-    df.add_argument("db", help="the database folder")
-    df.add_argument("query", help='a part description, e.g. "the handle of the drawer"')
-    df.add_argument("--strategy", choices=("tokens", "naive"), default="tokens",
-                    help="tokens: normalised words, synonyms, ranked (default); naive: the paper's key that hits "
-                         "the query the most")
-    dbb = dbs.add_parser("build", help="render the tasks' parts with their true masks into a support database, and "
-                                        "list held-out query scenes (queries.json)")
-    dbb.add_argument("db", help="the database folder (new, or --append)")
-    dbb.add_argument("--tasks", default="", help="comma-separated tasks (default: all)")
-    dbb.add_argument("--seeds", type=int, default=4, help="reset seeds per task and view (default %(default)s)")
-    dbb.add_argument("--seed", type=int, default=0, help="first support seed (queries start 10000 later)")
-    dbb.add_argument("--image-size", type=int, default=256, help="camera resolution (default %(default)s)")
-    dbb.add_argument("--image-format", choices=("jpeg", "png"), default="jpeg",
-                     help="how support images are stored (default %(default)s: a quarter of PNG's size; masks are PNG)")
-    dbb.add_argument("--view", default="", help="camera views, comma-separated (default: every view of a task)")
-    dbb.add_argument("--min-pixels", type=int, default=64,
-                     help="a part covering fewer pixels in a frame gets no support from it (default %(default)s)")
-    dbb.add_argument("--no-hover", action="store_true",
-                     help="only the reset frames (default: also one with the gripper above the manipulated part)")
-    dbb.add_argument("--query-seeds", type=int, default=4, help="held-out query seeds per task and view")
-    dbb.add_argument("--held-out", default="", help="part names training leaves out (evaluated as unseen parts; their "
-                     "supports stay, as a few-shot test hands them)")
-    dbb.add_argument("--append", action="store_true", help="add to an existing database")
-    dbb.add_argument("--no-progress", action="store_true", help="no progress lines")
-    for q in (da, dc, df, dbb):
-        q.set_defaults(func=_segment_db)
+    add_segment_parsers(sub)
 
     v = sub.add_parser("validate", help="check episode files; exit 0 valid, 1 problems (listed), 2 unreadable/usage")
     v.add_argument("path", help="a dataset folder, one .mcap file, or an export (`rmdata export`'s OUT)")

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+# What the CLI exits with: success, a check that found problems, a usage or configuration error.
+EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
+
 
 class RmdataError(Exception):
     """Root of every error rmdata raises on purpose. ``exit_code`` is what the CLI exits with."""
