@@ -99,6 +99,47 @@ def _segment_predict(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _scene(args: argparse.Namespace) -> int:
+    import sys
+
+    from rmdata.errors import ConfigError
+    from rmdata.segment import rgbd_io
+    from rmdata.segment.images import encode_png
+    from rmdata.segment.rgbd import scene_from_rgbd, scene_text
+    from rmdata.segment.segmenter import Segmenter
+
+    parts = _names(args.parts)
+    if not parts:
+        raise ConfigError("--parts names no part; e.g. --parts \"drawer handle,cabinet\"")
+    if bool(args.bag) == bool(args.rgb):
+        raise ConfigError("give either --rgb/--depth/--intrinsics (files) or --bag (a ROS bag)")
+    extrinsic = rgbd_io.load_extrinsics(args.extrinsics) if args.extrinsics else None
+    if args.bag:
+        frame = rgbd_io.read_bag_frame(args.bag, args.color_topic, args.depth_topic, args.info_topic,
+                                       index=args.index, depth_scale=args.depth_scale, extrinsic=extrinsic)
+    else:
+        if not (args.depth and args.intrinsics):
+            raise ConfigError("--rgb needs --depth and --intrinsics too")
+        frame = rgbd_io.load_frame_files(args.rgb, args.depth, args.intrinsics, args.extrinsics,
+                                         depth_scale=args.depth_scale)
+    seg = Segmenter.load(args.checkpoint, args.db, pool=args.pool, n_keep=args.n_keep)
+    masks = {name: seg.predict(frame.rgb, name) for name in parts}
+    if args.masks_out:
+        out = Path(args.masks_out)
+        out.mkdir(parents=True, exist_ok=True)
+        for name, mask in masks.items():
+            png = encode_png(mask.astype("uint8") * 255)
+            (out / f"{name.replace(' ', '_').replace('/', '_')}.png").write_bytes(png)
+    result = scene_from_rgbd(frame, masks)
+    if args.json:
+        print(json.dumps(result.to_dict(), indent=2, ensure_ascii=False))
+    else:
+        print(scene_text(result, args.instruction or None, args.representation))
+    for note in (*frame.notes, *result.notes, *(f"{n.name}: {n.error}" for n in result.failed)):
+        print(f"note: {note}", file=sys.stderr)
+    return EXIT_FAIL if result.failed else EXIT_OK
+
+
 def _names(text: str) -> tuple[str, ...]:
     return tuple(p.strip() for p in text.split(",") if p.strip())
 
@@ -195,3 +236,33 @@ def add_segment_parsers(sub) -> None:
     sp.add_argument("--out", required=True, help="the mask PNG to write (white = the part)")
     sp.add_argument("--threshold", type=float, default=0.5, help="probability above which a pixel is the part")
     sp.set_defaults(func=_segment_predict)
+
+
+def add_scene_parser(sub) -> None:
+    """``scene``: an RGB-D frame (files or a ROS bag) -> masks -> points -> the scene table the model reads."""
+    from rmdata.segment.rgbd_io import COLOR_TOPIC, DEPTH_SCALE, DEPTH_TOPIC, INFO_TOPIC
+
+    sc = sub.add_parser("scene", help="a real camera's RGB-D frame (files or a ROS bag) to the scene table / prompt",
+                        description="Segments each named part with the support-query segmenter, back-projects its "
+                                    "mask with the depth, cleans the cloud (mask edges, depth holes, outliers) and "
+                                    "fits the part's box and axes as the simulators do. Prints the scene table (or, "
+                                    "with --instruction, the round-1 prompt; --json for records). Exit 1 when a part "
+                                    "gave no row (why: on stderr).")
+    sc.add_argument("--parts", required=True, help='comma-separated part descriptions, e.g. "drawer handle,cabinet"')
+    sc.add_argument("--rgb", default="", help="the colour image")
+    sc.add_argument("--depth", default="", help="the depth aligned to it: 16-bit PNG (units of --depth-scale) or .npy")
+    sc.add_argument("--intrinsics", default="", help='JSON: {"K": 3x3} or {"fx","fy","cx","cy"} or camera_info "k"')
+    sc.add_argument("--extrinsics", default="", help='JSON: {"T_world_camera": 4x4} or {"T_camera_world": 4x4} '
+                                                     "(default: the camera frame is the world)")
+    sc.add_argument("--depth-scale", type=float, default=DEPTH_SCALE, help="metres per depth unit (default 0.001)")
+    sc.add_argument("--bag", default="", help="a ROS 1 .bag or ROS 2 bag folder instead of the files")
+    sc.add_argument("--color-topic", default=COLOR_TOPIC, help="default %(default)s (Image or CompressedImage)")
+    sc.add_argument("--depth-topic", default=DEPTH_TOPIC, help="default %(default)s (16UC1 mm or 32FC1 m)")
+    sc.add_argument("--info-topic", default=INFO_TOPIC, help="default %(default)s")
+    sc.add_argument("--index", type=int, default=0, help="which colour frame of the bag (negative: from the end)")
+    sc.add_argument("--instruction", default="", help="print the round-1 prompt for this task instruction")
+    sc.add_argument("--representation", choices=("axis", "euler"), default="axis")
+    sc.add_argument("--masks-out", default="", help="also write each part's predicted mask into this folder")
+    sc.add_argument("--json", action="store_true", help="print the scene records and per-part notes as JSON")
+    _add_segmenter_options(sc)
+    sc.set_defaults(func=_scene)
