@@ -125,10 +125,11 @@ class EvalReport:
         return 0.5 * (fi / fu + bi / bu) if fu and bu else None
 
     def axis(self, held_out: bool) -> tuple[float | None, float | None, int]:
-        """(mean longitudinal-axis error in degrees, mean centre error in metres, queries measured)."""
+        """(mean longitudinal-axis error in degrees over elongated parts, mean centre error in metres, queries whose
+        centre was measured)."""
         deg = [d for p in self.parts.values() if p.held_out == held_out for d in p.axis_deg]
         cen = [c for p in self.parts.values() if p.held_out == held_out for c in p.centre_m]
-        return (float(np.mean(deg)) if deg else None, float(np.mean(cen)) if cen else None, len(deg))
+        return (float(np.mean(deg)) if deg else None, float(np.mean(cen)) if cen else None, len(cen))
 
     def table(self) -> str:
         def f(v: float | None, fmt: str = "{:.3f}") -> str:
@@ -187,10 +188,11 @@ def evaluate(segmenter: Segmenter, frames: list[QueryFrame], held_out: tuple[str
             acc[2] += int((~pred & ~truth).sum())
             acc[3] += int((~pred | ~truth).sum())
             got, want = _box(name, frame, pred), _box(name, frame, truth)
-            # The longitudinal axis is only defined on an elongated part: a ball's or a cube's is any direction.
-            if got is not None and want is not None and want.size[0] >= ELONGATED * want.size[1]:
-                score.axis_deg.append(direction_angle_deg(got.longitudinal, want.longitudinal, signed=False))
+            if got is not None and want is not None:
                 score.centre_m.append(float(np.linalg.norm(got.center - want.center)))
+                # The longitudinal axis is only defined on an elongated part: a ball's or a cube's is any direction.
+                if want.size[0] >= ELONGATED * want.size[1]:
+                    score.axis_deg.append(direction_angle_deg(got.longitudinal, want.longitudinal, signed=False))
             if len(kept) < examples and name not in {k[0] for k in kept}:
                 kept.append((name, frame.rgb, pred, truth))
     if not n:

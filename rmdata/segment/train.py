@@ -230,8 +230,6 @@ def train(cfg: TrainConfig) -> TrainSummary:
         torch.set_num_threads(cfg.threads)
     db = load_database(cfg.database)
     held = tuple(dict.fromkeys((*held_out_parts(cfg.database), *cfg.held_out_parts)))
-    if cfg.resume and cfg.steps <= 0:
-        raise ConfigError("nothing to resume to: steps must be positive")
     t0 = time.perf_counter()
     torch.manual_seed(cfg.seed)
     model, step, optim_state = _new_or_resumed(cfg)
@@ -249,7 +247,8 @@ def train(cfg: TrainConfig) -> TrainSummary:
     def lr_at(s: int) -> float:
         if s < warm:
             return cfg.lr * (s + 1) / warm
-        return cfg.lr * 0.5 * (1 + np.cos(np.pi * (s - warm) / max(1, cfg.steps - warm)))
+        # a Python float: numpy scalars in the optimizer's state would not load back with weights_only=True
+        return float(cfg.lr * 0.5 * (1 + np.cos(np.pi * (s - warm) / max(1, cfg.steps - warm))))
 
     out_size = tuple(pairs.masks.shape[1:])
     history: list[dict[str, float]] = []
@@ -278,11 +277,11 @@ def train(cfg: TrainConfig) -> TrainSummary:
             loss.backward()
             optim.step()
             step += 1
-            window = (window + [(float(loss), iou)])[-50:]
+            window = (window + [(loss.item(), iou)])[-50:]
             mean_loss, mean_iou = (float(np.mean(x)) for x in zip(*window, strict=True))
             bar.update(task, advance=1, rate=f"loss {mean_loss:.3f}  IoU {mean_iou:.3f}")
-            if step % 50 == 0 or step == cfg.steps:
-                history.append({"step": step, "loss": mean_loss, "iou": mean_iou})
+            if step % 10 == 0 or step == cfg.steps:  # the raw last step's, not the window's: a curve to plot
+                history.append({"step": step, "loss": loss.item(), "iou": iou})
             if step % cfg.save_every == 0 or step == cfg.steps:
                 save_checkpoint(cfg.out, model, {**info, "steps": step, "loss": mean_loss, "iou": mean_iou,
                                                  "config": {k: str(v) if isinstance(v, Path) else v
