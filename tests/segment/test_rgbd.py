@@ -19,7 +19,6 @@ import pytest
 from scipy.ndimage import binary_dilation, binary_erosion
 
 from rmdata.errors import ConfigError
-from rmdata.format.rosbag_export import builder, header, typestore
 from rmdata.prompt import first_prompt, render_scene
 from rmdata.records import GripperPose, SceneInfo
 from rmdata.segment.rgbd import (
@@ -41,6 +40,7 @@ from rmdata.segment.rgbd_io import (
 )
 from rmdata.sim.parts import PartTracker
 from rmdata.sim.simulator import Observation
+from rmdata.testing.bags import RS_COLOR, RS_DEPTH, RS_INFO, T0, write_realsense_bag
 from rmdata.testing.clouds import abs_cos
 
 W, H, F = 320, 240, 300.0
@@ -415,9 +415,6 @@ def test_a_frame_from_files_gives_the_same_part_and_every_problem_at_once(tmp_pa
 
 
 # ------------------------------------------------------------------------------------------------ ROS bags
-RS_COLOR, RS_DEPTH, RS_INFO = ("/camera/color/image_raw", "/camera/aligned_depth_to_color/image_raw",
-                               "/camera/color/camera_info")
-T0 = 1_700_000_000 * 10**9
 
 
 def frames(n: int = 3, h: int = 6, w: int = 8):
@@ -426,53 +423,8 @@ def frames(n: int = 3, h: int = 6, w: int = 8):
             for _ in range(n)]
 
 
-def image_msg(b, t_ns, frame_id, pixels: np.ndarray, encoding: str):
-    channels = pixels.shape[2] if pixels.ndim == 3 else 1
-    return b.new("sensor_msgs/msg/Image", header=header(b, t_ns, frame_id), height=pixels.shape[0],
-                 width=pixels.shape[1], encoding=encoding, is_bigendian=0,
-                 step=pixels.shape[1] * channels * pixels.dtype.itemsize,
-                 data=np.frombuffer(np.ascontiguousarray(pixels).tobytes(), np.uint8))
-
-
-def write_bag(path: Path, kind: str, data, *, colour: str = "rgb8", depth: str = "16UC1", depth_dt_ms: float = 3.0,
-              skip: tuple[str, ...] = (), mcap: bool = False) -> Path:
-    """A bag of RealSense's three topics: one colour frame every 100 ms, its depth ``depth_dt_ms`` later, camera_info
-    with the colour frame's stamp; bag times 1 ms after the stamps (transport)."""
-    b, ts = builder(kind), typestore(kind)
-    messages = []
-    for i, (rgb, mm) in enumerate(data):
-        t = T0 + i * 100_000_000
-        if colour == "png":
-            ok, buf = cv2.imencode(".png", rgb[..., ::-1])
-            cmsg = b.new("sensor_msgs/msg/CompressedImage", header=header(b, t, "color_optical"), format="png",
-                         data=np.frombuffer(buf.tobytes(), np.uint8))
-            messages.append((RS_COLOR + "/compressed", "sensor_msgs/msg/CompressedImage", t, cmsg))
-        else:
-            pixels = rgb[..., ::-1] if colour == "bgr8" else rgb
-            messages.append((RS_COLOR, "sensor_msgs/msg/Image", t, image_msg(b, t, "color_optical", pixels, colour)))
-        td = t + round(depth_dt_ms * 1e6)
-        dpx = (mm / 1000.0).astype(np.float32) if depth == "32FC1" else mm
-        messages.append((RS_DEPTH, "sensor_msgs/msg/Image", td, image_msg(b, td, "color_optical", dpx, depth)))
-        info = b.new("sensor_msgs/msg/CameraInfo", header=header(b, t, "color_optical"), height=mm.shape[0],
-                     width=mm.shape[1], distortion_model="plumb_bob", d=np.zeros(5), k=KS.reshape(-1),
-                     r=np.eye(3).reshape(-1), p=np.zeros(12))
-        messages.append((RS_INFO, "sensor_msgs/msg/CameraInfo", t, info))
-    if kind == "rosbag2":
-        from rosbags.rosbag2 import StoragePlugin, Writer
-        storage = StoragePlugin.MCAP if mcap else StoragePlugin.SQLITE3
-        writer, serialize = Writer(path, version=8, storage_plugin=storage), ts.serialize_cdr
-    else:
-        from rosbags.rosbag1 import Writer
-        writer, serialize = Writer(path), ts.serialize_ros1
-    with writer:
-        conns = {}
-        for topic, msgtype, t, msg in sorted(messages, key=lambda m: m[2]):
-            if topic in skip:
-                continue
-            if topic not in conns:
-                conns[topic] = writer.add_connection(topic, msgtype, typestore=ts)
-            writer.write(conns[topic], t + 1_000_000, serialize(msg, msgtype))
-    return path
+def _write_bag(path: Path, kind: str, data, **kw) -> Path:
+    return write_realsense_bag(path, kind, data, KS, **kw)
 
 
 @pytest.mark.parametrize("kind, colour, depth, mcap", [
@@ -480,7 +432,7 @@ def write_bag(path: Path, kind: str, data, *, colour: str = "rgb8", depth: str =
     ("rosbag1", "rgb8", "16UC1", False)])
 def test_a_bag_frame_reads_back_the_same_arrays_and_K(tmp_path, kind, colour, depth, mcap):
     data = frames()
-    path = write_bag(tmp_path / ("b.bag" if kind == "rosbag1" else "b"), kind, data, colour=colour, depth=depth,
+    path = _write_bag(tmp_path / ("b.bag" if kind == "rosbag1" else "b"), kind, data, colour=colour, depth=depth,
                      mcap=mcap)
     topic = RS_COLOR + ("/compressed" if colour == "png" else "")
     frame = read_bag_frame(path, topic, index=1)
@@ -494,11 +446,11 @@ def test_a_bag_frame_reads_back_the_same_arrays_and_K(tmp_path, kind, colour, de
 
 
 def test_bag_pairing_refuses_frames_too_far_apart_and_says_what_the_bag_holds(tmp_path):
-    path = write_bag(tmp_path / "late", "rosbag2", frames(2), depth_dt_ms=50.0)
+    path = _write_bag(tmp_path / "late", "rosbag2", frames(2), depth_dt_ms=50.0)
     with pytest.raises(ConfigError, match="depth message .* is 50.0 ms from the colour frame, more than the 20 ms"):
         read_bag_frame(path)
     assert "50.0 ms after" in " ".join(read_bag_frame(path, max_offset_s=0.1).notes)
-    path = write_bag(tmp_path / "no_depth", "rosbag2", frames(2), skip=(RS_DEPTH,))
+    path = _write_bag(tmp_path / "no_depth", "rosbag2", frames(2), skip=(RS_DEPTH,))
     with pytest.raises(ConfigError) as e:
         read_bag_frame(path)
     msg = str(e.value)
@@ -507,7 +459,7 @@ def test_bag_pairing_refuses_frames_too_far_apart_and_says_what_the_bag_holds(tm
     with pytest.raises(ConfigError, match="holds sensor_msgs/Image, not sensor_msgs/CameraInfo"):
         read_bag_frame(path, depth_topic=RS_INFO, info_topic=RS_COLOR)
     with pytest.raises(ConfigError, match=r"frame index 7: .* holds 2 frames"):
-        read_bag_frame(write_bag(tmp_path / "ok", "rosbag2", frames(2)), index=7)
+        read_bag_frame(_write_bag(tmp_path / "ok", "rosbag2", frames(2)), index=7)
     with pytest.raises(ConfigError, match="no ROS bag at"):
         read_bag_frame(tmp_path / "nowhere")
 
@@ -515,4 +467,4 @@ def test_bag_pairing_refuses_frames_too_far_apart_and_says_what_the_bag_holds(tm
 def test_a_bag_depth_not_aligned_to_the_colour_is_refused(tmp_path):
     data = [(rgb, np.zeros((3, 4), np.uint16)) for rgb, _ in frames(1)]
     with pytest.raises(ConfigError, match="is 4x3, the colour image 8x6: take the depth aligned"):
-        read_bag_frame(write_bag(tmp_path / "b", "rosbag2", data))
+        read_bag_frame(_write_bag(tmp_path / "b", "rosbag2", data))
