@@ -58,17 +58,25 @@ def save_checkpoint(folder: Path | str, model: Segm, training: dict[str, Any],
     return folder / CONFIG_NAME
 
 
+def read_json_object(path: Path, missing: str) -> dict[str, Any]:
+    """A JSON object file; ConfigError ``missing`` when there is no file, or saying why it does not read."""
+    if not path.is_file():
+        raise ConfigError(missing)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"{path} is not readable JSON: {e}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path} holds no JSON object")
+    return data
+
+
 def read_meta(folder: Path | str) -> dict[str, Any]:
     """segm.json of a checkpoint folder, checked; ConfigError with the reason otherwise."""
     path = Path(folder) / CONFIG_NAME
-    if not path.is_file():
-        raise ConfigError(f"{folder} is not a segmenter checkpoint (it has no {CONFIG_NAME}); train one with "
-                          "`rmdata segment train`")
-    try:
-        meta = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as e:
-        raise ConfigError(f"{path} is not readable JSON: {e}") from None
-    if not isinstance(meta, dict) or meta.get("kind") != KIND or not isinstance(meta.get("config"), dict):
+    meta = read_json_object(path, f"{folder} is not a segmenter checkpoint (it has no {CONFIG_NAME}); train one "
+                                  "with `rmdata segment train`")
+    if meta.get("kind") != KIND or not isinstance(meta.get("config"), dict):
         raise ConfigError(f"{path} is not an rmdata segmenter checkpoint (kind {KIND!r} with a config)")
     if meta.get("schema_version") != SCHEMA_VERSION:
         raise ConfigError(f"{path} has schema version {meta.get('schema_version')!r}; this rmdata reads "
@@ -113,5 +121,5 @@ def load_optimizer_state(folder: Path | str, step: int) -> dict | None:
     return state["optimizer"] if isinstance(state, dict) and state.get("step") == step else None
 
 
-__all__ = ["CONFIG_NAME", "HEADS_NAME", "KIND", "load_checkpoint", "load_optimizer_state", "read_meta",
-           "save_checkpoint"]
+__all__ = ["CONFIG_NAME", "HEADS_NAME", "KIND", "load_checkpoint", "load_optimizer_state", "read_json_object",
+           "read_meta", "save_checkpoint"]

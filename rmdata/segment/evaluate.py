@@ -17,19 +17,17 @@ trained on, so the two rows measure seen parts in unseen scenes and unseen parts
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from rmdata.errors import ConfigError
 from rmdata.segment.segmenter import Segmenter
-from rmdata.segment.train import QUERIES_NAME
+from rmdata.segment.train import read_queries
 
 ELONGATED = 1.25  # length / width from which a part's longitudinal axis counts in the axis error
 
@@ -46,20 +44,6 @@ class QueryFrame:
     intrinsic: np.ndarray
     extrinsic: np.ndarray
     masks: dict[str, np.ndarray]
-
-
-def read_queries(database: Path | str) -> dict[str, Any]:
-    path = Path(database) / QUERIES_NAME
-    if not path.is_file():
-        raise ConfigError(f"{database} has no {QUERIES_NAME}: build the database with `rmdata segment db build`, "
-                          "which lists its held-out query scenes")
-    try:
-        queries = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as e:
-        raise ConfigError(f"{path} is not readable JSON: {e}") from None
-    if not isinstance(queries, dict) or not isinstance(queries.get("queries"), list):
-        raise ConfigError(f"{path} is not a queries file (no 'queries' list)")
-    return queries
 
 
 def render_queries(database: Path | str, *, per_view: int | None = None, tasks: tuple[str, ...] = (),
@@ -226,4 +210,4 @@ def grid_png(report: EvalReport, path: Path | str) -> Path:
     return path
 
 
-__all__ = ["EvalReport", "PartScore", "QueryFrame", "evaluate", "grid_png", "read_queries", "render_queries"]
+__all__ = ["EvalReport", "PartScore", "QueryFrame", "evaluate", "grid_png", "render_queries"]

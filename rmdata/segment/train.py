@@ -92,15 +92,23 @@ class PairSet:
     parts: tuple[str, ...]
 
 
+def read_queries(database: Path | str) -> dict[str, Any]:
+    """The database's queries.json (its held-out scenes and parts), checked."""
+    from rmdata.segment.checkpoint import read_json_object
+
+    path = Path(database) / QUERIES_NAME
+    queries = read_json_object(path, f"{database} has no {QUERIES_NAME}: build the database with `rmdata segment "
+                                     "db build`, which lists its held-out query scenes")
+    if not isinstance(queries.get("queries"), list):
+        raise ConfigError(f"{path} is not a queries file (no 'queries' list)")
+    return queries
+
+
 def held_out_parts(database: Path | str) -> tuple[str, ...]:
     """The held-out parts queries.json names (none when the database has no queries.json)."""
-    path = Path(database) / QUERIES_NAME
-    if not path.is_file():
+    if not (Path(database) / QUERIES_NAME).is_file():
         return ()
-    try:
-        return tuple(json.loads(path.read_text(encoding="utf-8")).get("held_out_parts", ()))
-    except (OSError, ValueError, AttributeError) as e:
-        raise ConfigError(f"{path} is not a readable queries file: {e}") from None
+    return tuple(read_queries(database).get("held_out_parts", ()))
 
 
 def load_pairs(db: SupportDatabase, exclude: tuple[str, ...], min_frames: int = 2) -> PairSet:
@@ -292,4 +300,4 @@ def train(cfg: TrainConfig) -> TrainSummary:
 
 
 __all__ = ["PairSet", "TrainConfig", "TrainSummary", "encode_all", "episode_loss", "held_out_parts", "load_pairs",
-           "sample_episodes", "train"]
+           "read_queries", "sample_episodes", "train"]
