@@ -35,7 +35,7 @@ def _random_row(checkpoint: Path, database: Path, work: Path, steps: int | None)
     cfg = TrainConfig(database=database, out=work / "random", backbone=meta["config"]["backbone"], pretrained=False,
                       shots=int(recipe["shots"]), n_keep=meta["config"].get("n_keep"),
                       steps=int(steps or recipe["steps"]), batch=int(recipe["batch"]), lr=float(recipe["lr"]),
-                      seed=int(recipe["seed"]), progress=sys.stderr.isatty())
+                      seed=int(recipe["seed"]), flip=bool(recipe.get("flip", False)), progress=sys.stderr.isatty())
     print(f"training the random-init row ({cfg.steps} steps)...", file=sys.stderr, flush=True)
     print(train(cfg).line(), file=sys.stderr)
     return cfg.out

@@ -54,7 +54,8 @@ def _segment_train(args: argparse.Namespace) -> int:
                       pretrained=False if args.random_init else None,
                       weights=Path(args.weights) if args.weights else None, shots=args.shots,
                       n_keep=args.n_keep, steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed,
-                      held_out_parts=_names(args.held_out), save_every=args.save_every, resume=args.resume,
+                      held_out_parts=_names(args.held_out), flip=not args.no_flip, save_every=args.save_every,
+                      resume=args.resume,
                       threads=args.threads, progress=not args.no_progress)
     print(train(cfg).line())
     return EXIT_OK
@@ -210,11 +211,12 @@ def add_segment_parsers(sub) -> None:
     st.add_argument("--random-init", action="store_true", help="do not load the backbone's shipped weights")
     st.add_argument("--shots", type=int, default=5, help="supports per episode (default %(default)s)")
     st.add_argument("--n-keep", type=int, default=None, help="N' kept by pruning (default: every support)")
-    st.add_argument("--steps", type=int, default=1500, help="training steps (default %(default)s)")
+    st.add_argument("--steps", type=int, default=2000, help="training steps (default %(default)s)")
     st.add_argument("--batch", type=int, default=8, help="episodes per step (default %(default)s)")
     st.add_argument("--lr", type=float, default=1e-3, help="learning rate (default %(default)s)")
     st.add_argument("--seed", type=int, default=0, help="the sampler's and the heads' seed")
     st.add_argument("--held-out", default="", help="parts left out besides queries.json's held-out parts")
+    st.add_argument("--no-flip", action="store_true", help="do not add the pairs mirrored left-right")
     st.add_argument("--save-every", type=int, default=250, help="steps between checkpoints (default %(default)s)")
     st.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
     st.add_argument("--threads", type=int, default=None, help="CPU threads for torch (default: torch's choice)")

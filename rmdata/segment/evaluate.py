@@ -9,10 +9,11 @@ trained on, so the two rows measure seen parts in unseen scenes and unseen parts
 - mIoU: per part, the intersection over the union summed over all its queries; the mean over parts (seen parts and
   held-out parts separately);
 - FB-IoU: the mean of the foreground IoU and the background IoU, summed over every query of the row;
-- the scene table: the part's box from the predicted mask and from the true one (depth back-projected, PCA:
-  ``rmdata.axes.part_from_points``, as the simulators build the table), the centres' distance and, for elongated
-  parts (true length >= ``ELONGATED`` x width), the longitudinal axes' angle (sign-free), per query where both masks
-  give a box.
+- the scene table: the part's box from the predicted mask and from the true one, both as ``rmdata scene`` builds it
+  from a real camera (``rgbd.scene_from_rgbd``: the mask's pixels cleaned by depth, back-projected, the simulators'
+  fit ``rmdata.axes.part_from_points``), so that the difference is the segmenter's; the centres' distance and, for
+  elongated parts (the simulator's exact box at least ``ELONGATED`` times as long as wide), the longitudinal axes'
+  angle (sign-free), per query where both masks give a box.
 """
 
 from __future__ import annotations
@@ -26,10 +27,13 @@ from pathlib import Path
 import numpy as np
 
 from rmdata.errors import ConfigError
+from rmdata.records import Part
 from rmdata.segment.segmenter import Segmenter
 from rmdata.segment.train import read_queries
 
-ELONGATED = 1.25  # length / width from which a part's longitudinal axis counts in the axis error
+# length / width from which a part's longitudinal axis is defined and counts in the axis error: rmdata.axes holds
+# extents within 15 % symmetry-equivalent
+ELONGATED = 1.15
 
 
 @dataclass(frozen=True)
@@ -44,6 +48,7 @@ class QueryFrame:
     intrinsic: np.ndarray
     extrinsic: np.ndarray
     masks: dict[str, np.ndarray]
+    exact: dict[str, Part] = field(default_factory=dict)  # the simulator's exact boxes (meshes), where it has them
 
 
 def render_queries(database: Path | str, *, per_view: int | None = None, tasks: tuple[str, ...] = (),
@@ -68,8 +73,10 @@ def render_queries(database: Path | str, *, per_view: int | None = None, tasks: 
             for q in items:
                 obs = sim.reset(int(q["seed"]))
                 masks = {name: m for name, m in sim.part_masks(obs).items() if name in q["parts"]}
+                exact = {p.name: p for p in sim.scene_with_truth(obs)[1].parts} \
+                    if hasattr(sim, "scene_with_truth") else {}
                 frames.append(QueryFrame(task, view, int(q["seed"]), obs.rgb, obs.depth, obs.intrinsic,
-                                         obs.extrinsic, masks))
+                                         obs.extrinsic, masks, exact))
         finally:
             sim.close()
         if progress:
@@ -133,14 +140,14 @@ class EvalReport:
 
 
 def _box(name: str, frame: QueryFrame, mask: np.ndarray):
-    from rmdata.axes import DegenerateCloudError, part_from_points
-    from rmdata.sim.simulator import deproject
+    """The part's box from a mask the way ``rmdata scene`` builds it from a real camera: the mask's edges eroded and
+    its stray pixels (background a predicted mask took in) dropped by the depth rules, then the simulators' fit.
+    Predicted and true masks go through the same path, so their difference is the segmenter's alone."""
+    from rmdata.segment.rgbd import RgbdFrame, scene_from_rgbd
 
-    points = deproject(frame.depth, mask, frame.intrinsic, frame.extrinsic)
-    try:
-        return part_from_points(name, points) if len(points) >= 10 else None
-    except DegenerateCloudError:
-        return None
+    rgbd = RgbdFrame(frame.rgb, frame.depth, frame.intrinsic, frame.extrinsic, camera=frame.view)
+    parts = scene_from_rgbd(rgbd, {name: mask}).scene.parts
+    return parts[0] if parts else None
 
 
 def evaluate(segmenter: Segmenter, frames: list[QueryFrame], held_out: tuple[str, ...], *, min_pixels: int = 64,
@@ -174,8 +181,10 @@ def evaluate(segmenter: Segmenter, frames: list[QueryFrame], held_out: tuple[str
             got, want = _box(name, frame, pred), _box(name, frame, truth)
             if got is not None and want is not None:
                 score.centre_m.append(float(np.linalg.norm(got.center - want.center)))
-                # The longitudinal axis is only defined on an elongated part: a ball's or a cube's is any direction.
-                if want.size[0] >= ELONGATED * want.size[1]:
+                # The longitudinal axis is only defined on an elongated part (a ball's or a cube's is any
+                # direction): judged on the exact box, since a partly seen cube's points can read long.
+                shape = frame.exact.get(name, want)
+                if shape.size[0] >= ELONGATED * shape.size[1]:
                     score.axis_deg.append(direction_angle_deg(got.longitudinal, want.longitudinal, signed=False))
             if len(kept) < examples and name not in {k[0] for k in kept}:
                 kept.append((name, frame.rgb, pred, truth))

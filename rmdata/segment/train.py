@@ -7,8 +7,9 @@ soft Dice term on the part class: parts cover 0.1-5 % of a frame, and cross-entr
 
 The backbone is frozen (as the few-shot segmenters the paper builds on do), so every image of the database is
 encoded once, before the first step, and steps run the correlation and refiner heads only: on two CPU cores a step
-of 8 episodes costs a fraction of a second instead of seconds. The price is no image augmentation; what varies
-between episodes is which frames meet.
+of 8 episodes costs a fraction of a second instead of seconds. The price is that the only augmentation is the one
+that can be encoded beforehand: every pair mirrored left-right (``flip``); otherwise what varies between episodes
+is which frames meet.
 
 Checkpoints (``rmdata.segment.checkpoint``) are written every ``save_every`` steps and at the end; ``resume``
 continues from the folder's last one (heads, optimizer and step; the sampler is reseeded per step from ``seed`` and
@@ -48,12 +49,13 @@ class TrainConfig:
     weights: Path | None = None  # a local backbone weights file
     shots: int = 5  # supports per episode
     n_keep: int | None = None  # N' the network keeps by pruning (None: every support)
-    steps: int = 1500
+    steps: int = 2000
     batch: int = 8
     lr: float = 1e-3
     weight_decay: float = 1e-4
     seed: int = 0
     held_out_parts: tuple[str, ...] = ()  # besides queries.json's
+    flip: bool = True  # also every pair mirrored left-right (the one augmentation cached features allow)
     save_every: int = 250
     resume: bool = False
     threads: int | None = None  # torch CPU threads (None: torch's default)
@@ -144,6 +146,15 @@ def load_pairs(db: SupportDatabase, exclude: tuple[str, ...], min_frames: int = 
                           "training needs one size")
     imgs = torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2).float().div_(255.0)
     return PairSet(imgs, torch.from_numpy(np.stack(masks)), np.array(part), frame, tuple(parts))
+
+
+def with_mirror_images(pairs: PairSet) -> PairSet:
+    """``pairs`` plus each pair mirrored left-right. A mirrored pair keeps its frame key, so an episode never takes a
+    support from its query's frame mirrored either."""
+    import torch
+
+    return PairSet(torch.cat([pairs.images, pairs.images.flip(-1)]), torch.cat([pairs.masks, pairs.masks.flip(-1)]),
+                   np.concatenate([pairs.part, pairs.part]), [*pairs.frame, *pairs.frame], pairs.parts)
 
 
 def encode_all(model: Segm, images: torch.Tensor, batch: int = 16) -> list[torch.Tensor]:
@@ -244,6 +255,8 @@ def train(cfg: TrainConfig) -> TrainSummary:
     if step >= cfg.steps:
         raise ConfigError(f"{cfg.out} has trained {step} steps already; ask for more (--steps) to continue")
     pairs = load_pairs(db, held)
+    if cfg.flip:
+        pairs = with_mirror_images(pairs)
     feats = encode_all(model, pairs.images)
     params = [p for p in model.parameters() if p.requires_grad]
     optim = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -263,7 +276,7 @@ def train(cfg: TrainConfig) -> TrainSummary:
     window: list[tuple[float, float]] = []
     info = {"database": str(cfg.database), "database_id": _database_id(db), "parts": list(pairs.parts),
             "held_out_parts": list(held), "pairs": len(pairs.part), "shots": cfg.shots, "batch": cfg.batch,
-            "lr": cfg.lr, "seed": cfg.seed, "image_size": list(out_size)}
+            "lr": cfg.lr, "seed": cfg.seed, "flip": cfg.flip, "image_size": list(out_size)}
     model.train()
     with progress_bar(cfg.progress) as bar:
         task = bar.add_task("segment train", total=cfg.steps, completed=step, rate="")
@@ -300,4 +313,4 @@ def train(cfg: TrainConfig) -> TrainSummary:
 
 
 __all__ = ["PairSet", "TrainConfig", "TrainSummary", "encode_all", "episode_loss", "held_out_parts", "load_pairs",
-           "read_queries", "sample_episodes", "train"]
+           "read_queries", "sample_episodes", "train", "with_mirror_images"]
