@@ -12,8 +12,8 @@ trained on, so the two rows measure seen parts in unseen scenes and unseen parts
 - the scene table: the part's box from the predicted mask and from the true one, both as ``rmdata scene`` builds it
   from a real camera (``rgbd.scene_from_rgbd``: the mask's pixels cleaned by depth, back-projected, the simulators'
   fit ``rmdata.axes.part_from_points``), so that the difference is the segmenter's; the centres' distance and, for
-  elongated parts (the simulator's exact box at least ``ELONGATED`` times as long as wide), the longitudinal axes'
-  angle (sign-free), per query where both masks give a box.
+  elongated parts (the simulator's exact box and the true mask's box both at least ``ELONGATED`` times as long as
+  wide), the longitudinal axes' angle (sign-free), per query where both masks give a box.
 """
 
 from __future__ import annotations
@@ -182,9 +182,11 @@ def evaluate(segmenter: Segmenter, frames: list[QueryFrame], held_out: tuple[str
             if got is not None and want is not None:
                 score.centre_m.append(float(np.linalg.norm(got.center - want.center)))
                 # The longitudinal axis is only defined on an elongated part (a ball's or a cube's is any
-                # direction): judged on the exact box, since a partly seen cube's points can read long.
+                # direction): the exact box must be elongated (a partly seen cube's points can read long), and so
+                # must the true mask's box, the reference (where its extents tie, rmdata.axes calls the axes
+                # equivalent and which one is "longitudinal" is arbitrary).
                 shape = frame.exact.get(name, want)
-                if shape.size[0] >= ELONGATED * shape.size[1]:
+                if all(box.size[0] >= ELONGATED * box.size[1] for box in (shape, want)):
                     score.axis_deg.append(direction_angle_deg(got.longitudinal, want.longitudinal, signed=False))
             if len(kept) < examples and name not in {k[0] for k in kept}:
                 kept.append((name, frame.rgb, pred, truth))

@@ -3,8 +3,9 @@
 ``Segmenter.predict(rgb, "drawer handle")`` finds the part in the database (``retrieval.find_part``: normalised
 tokens and synonyms, or a PartNotFound listing the nearest descriptions), takes a pool of its support pairs (at most
 ``pool``, spread over the part's sources, views and seeds), encodes them once and keeps their features, then per
-query frame encodes the query, lets the network prune the pool to its N' supports and returns the part's mask at the
-query's own size. The query is resized to the network's square input (the database's image size) and the mask back.
+query frame encodes the query, lets the network prune the pool to its N' supports (whose prepared correlation
+keys are kept too, for the next frame that keeps the same ones) and returns the part's mask at the query's own
+size. The query is resized to the network's square input (the database's image size) and the mask back.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ if TYPE_CHECKING:
 DATASETS = Path(rmdata.__file__).resolve().parents[1] / "datasets"
 DEFAULT_DATABASE = DATASETS / "support_db"
 DEFAULT_CHECKPOINT = DATASETS / "segmenter"
+PREPARED_CACHE = 64  # sets of prepared supports kept (a few MB); the cache starts over when full
 
 
 @dataclass(frozen=True)
@@ -53,6 +55,8 @@ class Segmenter:
         self.model, self.db, self.pool, self.n_keep = model.eval(), db, pool, n_keep
         self.image_size, self.strategy = int(image_size), strategy
         self._cache: dict[str, _Supports] = {}
+        self._found: dict[str, PartEntry] = {}  # description asked -> the part retrieval found
+        self._prepared: dict[tuple, Any] = {}  # (part, kept supports) -> the network's prepared supports
 
     @classmethod
     def load(cls, checkpoint: Path | str = DEFAULT_CHECKPOINT, database: Path | str = DEFAULT_DATABASE,
@@ -80,7 +84,9 @@ class Segmenter:
         import cv2
         import torch
 
-        entry = find_part(self.db, part, strategy=self.strategy)
+        entry = self._found.get(part)
+        if entry is None:  # retrieval ranks every part's names: once per description asked
+            entry = self._found[part] = find_part(self.db, part, strategy=self.strategy)
         cached = self._cache.get(entry.description)
         if cached is not None:
             return cached
@@ -107,12 +113,22 @@ class Segmenter:
         with torch.inference_mode():
             qf = self.model.encode(self._to_input(rgb))
             sf, sm = sup.feats, sup.masks
-            n = sm.shape[1]
-            if self.n_keep is not None and n > self.n_keep:
+            keep = None
+            if self.n_keep is not None and sm.shape[1] > self.n_keep:
                 keep = self.model.prune(qf, sf, self.n_keep)[0]
-                sf, sm = [f[:, keep] for f in sf], sm[:, keep]
-            logits = self.model.forward_features(qf, sf, sm, (self.image_size, self.image_size))
-            prob = logits.softmax(1)[0, 1].numpy().astype(np.float32)
+            # The supports' half of the correlation depends only on which supports are kept: frames of one scene
+            # mostly keep the same ones, and reusing it saves a fifth of a frame's time.
+            key = (sup.entry.description, None if keep is None else tuple(keep.tolist()))
+            prepared = self._prepared.get(key)
+            if prepared is None:
+                if keep is not None:
+                    sf, sm = [f[:, keep] for f in sf], sm[:, keep]
+                if len(self._prepared) >= PREPARED_CACHE:
+                    self._prepared.clear()
+                prepared = self._prepared[key] = self.model.prepare_supports(sf, sm)
+            logits = self.model.forward_prepared(qf, prepared, (self.image_size, self.image_size))
+            # softmax over two classes, for the part: the sigmoid of the logits' difference (one map, not two)
+            prob = torch.sigmoid(logits[0, 1] - logits[0, 0]).numpy().astype(np.float32, copy=False)
         h, w = rgb.shape[:2]
         return prob if prob.shape == (h, w) else cv2.resize(prob, (w, h), interpolation=cv2.INTER_LINEAR)
 
