@@ -50,7 +50,7 @@ def _latency_ms(seg, frames, repeats: int = 3) -> float:
     try:
         times = []
         for frame in frames[:12]:
-            name = next(iter(n for n, m in frame.masks.items() if m.any() and seg.db.get(n) is not None), None)
+            name = next((n for n, m in frame.masks.items() if m.any() and seg.db.get(n) is not None), None)
             if name is None:
                 continue
             seg.supports(name)
@@ -65,7 +65,7 @@ def _latency_ms(seg, frames, repeats: int = 3) -> float:
 
 
 def main() -> None:
-    from rmdata.segment.segmenter import DEFAULT_CHECKPOINT, DEFAULT_DATABASE
+    from rmdata.segment.defaults import DEFAULT_CHECKPOINT, DEFAULT_DATABASE
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT), help="the pretrained row's checkpoint")

@@ -146,7 +146,7 @@ def _names(text: str) -> tuple[str, ...]:
 
 
 def _add_segmenter_options(p: argparse.ArgumentParser) -> None:
-    from rmdata.segment.segmenter import DEFAULT_CHECKPOINT, DEFAULT_DATABASE
+    from rmdata.segment.defaults import DEFAULT_CHECKPOINT, DEFAULT_DATABASE
 
     p.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT),
                    help="a trained segmenter folder (default: the bundled one, datasets/segmenter)")
@@ -200,7 +200,7 @@ def add_segment_parsers(sub) -> None:
     for q in (da, dc, df, dbb):
         q.set_defaults(func=_segment_db)
 
-    from rmdata.segment.segmenter import DEFAULT_DATABASE
+    from rmdata.segment.defaults import DEFAULT_DATABASE
 
     st = sgs.add_parser("train", help="train the segmenter's heads on a support database (episodic few-shot)")
     st.add_argument("--db", default=str(DEFAULT_DATABASE), help="the support database (default: datasets/support_db)")
@@ -242,7 +242,7 @@ def add_segment_parsers(sub) -> None:
 
 def add_scene_parser(sub) -> None:
     """``scene``: an RGB-D frame (files or a ROS bag) -> masks -> points -> the scene table the model reads."""
-    from rmdata.segment.rgbd_io import COLOR_TOPIC, DEPTH_SCALE, DEPTH_TOPIC, INFO_TOPIC
+    from rmdata.segment.defaults import COLOR_TOPIC, DEPTH_SCALE, DEPTH_TOPIC, INFO_TOPIC
 
     sc = sub.add_parser("scene", help="a real camera's RGB-D frame (files or a ROS bag) to the scene table / prompt",
                         description="Segments each named part with the support-query segmenter, back-projects its "

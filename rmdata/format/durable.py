@@ -6,6 +6,7 @@ data still in the page cache (rosbags and datasets close their files without fsy
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 
@@ -24,17 +25,20 @@ def fsync_tree(path: Path | str) -> None:
         fsync_path(p)
 
 
-def write_text_atomic(path: Path | str, text: str) -> None:
-    """Write ``text`` to ``path`` under a temporary name, fsync it, rename it into place: a reader sees the old
-    file or the whole new one, never half of it."""
+def write_atomic(path: Path | str, write: Callable[[Path], object]) -> None:
+    """Have ``write`` write the file at the temporary path it is given (a library's own save function, say), fsync
+    it, rename it to ``path``: a reader sees the old file or the whole new one, never half of it."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.partial")
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
+    write(tmp)
+    fsync_path(tmp)
     os.replace(tmp, path)
     fsync_path(path.parent)
 
 
-__all__ = ["fsync_path", "fsync_tree", "write_text_atomic"]
+def write_text_atomic(path: Path | str, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (``write_atomic``)."""
+    write_atomic(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+
+
+__all__ = ["fsync_path", "fsync_tree", "write_atomic", "write_text_atomic"]

@@ -41,7 +41,7 @@ import numpy as np
 
 from rmdata.errors import ConfigError
 from rmdata.format import foxglove_msgs as fm
-from rmdata.format.durable import fsync_path, fsync_tree
+from rmdata.format.durable import fsync_path, fsync_tree, write_text_atomic
 from rmdata.format.export import (
     ExportSelection,
     ExportSummary,
@@ -407,9 +407,7 @@ def prepare_out(out: Path, kind: str) -> None:
                           "pick a new or empty output folder")
     try:
         out.mkdir(parents=True, exist_ok=True)
-        tmp = out / f".{MARKER_NAME}.partial"
-        tmp.write_text(json.dumps({"export": MARKER_EXPORT, "kind": kind}) + "\n", encoding="utf-8")
-        os.replace(tmp, marker)
+        write_text_atomic(marker, json.dumps({"export": MARKER_EXPORT, "kind": kind}) + "\n")
     except OSError as e:
         raise ConfigError(f"cannot create the export folder {out}: {e}") from None
 

@@ -15,12 +15,11 @@ killed half-way is the previous one or the new one, never a mixture (a stale opt
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from rmdata.errors import ConfigError
-from rmdata.format.durable import fsync_path, write_text_atomic
+from rmdata.format.durable import write_atomic, write_text_atomic
 
 if TYPE_CHECKING:
     import torch
@@ -32,14 +31,6 @@ KIND = "rmdata.segm_checkpoint"
 CONFIG_NAME, HEADS_NAME, OPTIMIZER_NAME = "segm.json", "heads.safetensors", "optimizer.pt"
 
 
-def _atomic_bytes(path: Path, write) -> None:
-    tmp = path.with_name(f".{path.name}.partial")
-    write(tmp)
-    fsync_path(tmp)
-    os.replace(tmp, path)
-    fsync_path(path.parent)
-
-
 def save_checkpoint(folder: Path | str, model: Segm, training: dict[str, Any],
                     optimizer: torch.optim.Optimizer | None = None) -> Path:
     """Write ``model``'s heads and configuration (and ``optimizer``'s state) into ``folder``; returns segm.json."""
@@ -49,10 +40,10 @@ def save_checkpoint(folder: Path | str, model: Segm, training: dict[str, Any],
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     heads = {k: v.detach().contiguous().cpu() for k, v in model.head_state_dict().items()}
-    _atomic_bytes(folder / HEADS_NAME, lambda p: save_file(heads, str(p)))
+    write_atomic(folder / HEADS_NAME, lambda p: save_file(heads, str(p)))
     if optimizer is not None:
         state = {"step": int(training.get("steps", 0)), "optimizer": optimizer.state_dict()}
-        _atomic_bytes(folder / OPTIMIZER_NAME, lambda p: torch.save(state, p))
+        write_atomic(folder / OPTIMIZER_NAME, lambda p: torch.save(state, p))
     meta = {"schema_version": SCHEMA_VERSION, "kind": KIND, "config": model.config(), "training": training}
     write_text_atomic(folder / CONFIG_NAME, json.dumps(meta, indent=2, ensure_ascii=False) + "\n")
     return folder / CONFIG_NAME

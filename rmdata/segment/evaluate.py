@@ -170,14 +170,16 @@ def evaluate(segmenter: Segmenter, frames: list[QueryFrame], held_out: tuple[str
             n += 1
             held = name in held_out
             score = parts.setdefault(name, PartScore(name, held))
+            inter, union = int((pred & truth).sum()), int((pred | truth).sum())
             score.queries += 1
-            score.inter += int((pred & truth).sum())
-            score.union += int((pred | truth).sum())
+            score.inter += inter
+            score.union += union
+            # The background's intersection and union follow from the part's: not-union and not-intersection.
             acc = fb[held]
-            acc[0] += int((pred & truth).sum())
-            acc[1] += int((pred | truth).sum())
-            acc[2] += int((~pred & ~truth).sum())
-            acc[3] += int((~pred | ~truth).sum())
+            acc[0] += inter
+            acc[1] += union
+            acc[2] += pred.size - union
+            acc[3] += pred.size - inter
             got, want = _box(name, frame, pred), _box(name, frame, truth)
             if got is not None and want is not None:
                 score.centre_m.append(float(np.linalg.norm(got.center - want.center)))

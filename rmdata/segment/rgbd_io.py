@@ -33,15 +33,12 @@ from typing import Any
 import numpy as np
 
 from rmdata.errors import ConfigError
+from rmdata.segment.defaults import COLOR_TOPIC, DEPTH_SCALE, DEPTH_TOPIC, INFO_TOPIC
 from rmdata.segment.images import read_rgb
 from rmdata.segment.rgbd import IDENTITY_EXTRINSIC, RgbdFrame, as_world_to_camera, intrinsic_problems, rigid_problems
 
-DEPTH_SCALE = 0.001  # metres per depth unit: RealSense's default, millimetres
 # A float depth whose median is beyond this is no depth in metres (no RGB-D camera reaches it): millimetres, surely.
 MAX_METRES = 20.0
-COLOR_TOPIC = "/camera/color/image_raw"
-DEPTH_TOPIC = "/camera/aligned_depth_to_color/image_raw"
-INFO_TOPIC = "/camera/color/camera_info"
 # The colour and depth frames of one RealSense frame carry (near) the same stamp; at 30 fps the next one is 33 ms
 # away. 20 ms: within one frame, and a hand moving at 0.5 m/s moves 1 cm in it.
 MAX_OFFSET_S = 0.02

@@ -16,17 +16,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-import rmdata
 from rmdata.errors import ConfigError
 from rmdata.segment.database import PartEntry, SupportDatabase, load_database
+from rmdata.segment.defaults import DEFAULT_CHECKPOINT, DEFAULT_DATABASE
 from rmdata.segment.retrieval import find_part
 
 if TYPE_CHECKING:
     from rmdata.segment.network import Segm
 
-DATASETS = Path(rmdata.__file__).resolve().parents[1] / "datasets"
-DEFAULT_DATABASE = DATASETS / "support_db"
-DEFAULT_CHECKPOINT = DATASETS / "segmenter"
 PREPARED_CACHE = 64  # sets of prepared supports kept (a few MB); the cache starts over when full
 
 

@@ -9,8 +9,8 @@ import pytest
 
 from rmdata.errors import PartNotFound
 from rmdata.segment.database import load_database, validate_database
+from rmdata.segment.defaults import DEFAULT_DATABASE
 from rmdata.segment.retrieval import find_part
-from rmdata.segment.segmenter import DEFAULT_DATABASE
 from rmdata.sim.tasks import TASKS
 
 

@@ -12,7 +12,7 @@ import sys
 import numpy as np
 import pytest
 
-from rmdata.segment.segmenter import DEFAULT_CHECKPOINT, DEFAULT_DATABASE
+from rmdata.segment.defaults import DEFAULT_CHECKPOINT, DEFAULT_DATABASE
 from rmdata.testing.bags import write_realsense_bag
 
 TASK, SEED, PART = "lift_can", 10_000, "can body"  # a query seed: never a support seed of the database
