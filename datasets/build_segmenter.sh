@@ -15,5 +15,5 @@ rm -rf "$OUT.building"
   --shots 5 --steps 2000 --batch 8 --lr 1e-3 --seed 0 --no-progress
 rm -rf "$OUT"
 mv "$OUT.building" "$OUT"
-rm -f "$OUT/optimizer.pt"  # the bundled checkpoint is for use; resuming it is a local matter
+rm -f "$OUT/optimizer.safetensors"  # the bundled checkpoint is for use; resuming it is a local matter
 du -sh "$OUT"

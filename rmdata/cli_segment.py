@@ -207,7 +207,7 @@ def add_segment_parsers(sub) -> None:
     st.add_argument("--out", required=True, help="the checkpoint folder (new, or --resume)")
     st.add_argument("--backbone", default="efficientnet-lite0",
                     help="efficientnet-lite0 (default; ImageNet weights shipped), resnet50, resnet101, swin_b")
-    st.add_argument("--weights", default="", help="a local backbone weights file (.safetensors, .pth)")
+    st.add_argument("--weights", default="", help="a local backbone weights file (.safetensors)")
     st.add_argument("--random-init", action="store_true", help="do not load the backbone's shipped weights")
     st.add_argument("--shots", type=int, default=5, help="supports per episode (default %(default)s)")
     st.add_argument("--n-keep", type=int, default=None, help="N' kept by pruning (default: every support)")

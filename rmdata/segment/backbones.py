@@ -335,14 +335,20 @@ _REGISTRY["swin_b"] = (SwinB, None)
 BACKBONES: tuple[str, ...] = tuple(_REGISTRY)
 
 
-def read_state_dict(path: Path) -> dict[str, Tensor]:
-    """A state dict from ``.safetensors`` or ``.pth``/``.pt`` (tensors only: ``weights_only=True``, never pickle).
+def read_state_dict(path: Path, *, shipped: bool = False) -> dict[str, Tensor]:
+    """A state dict from ``.safetensors`` (tensors only: nothing in the file can run).
 
-    A checkpoint that wraps its state dict in ``{"state_dict": ...}`` or ``{"model": ...}`` is unwrapped.
+    A ``.pth``/``.pt`` file is a pickle, so it is read only when ``shipped``: the weights file of a pinned package
+    (efficientnet-lite0's ImageNet weights come only in that form), and then with ``weights_only=True``, whose
+    unpickler accepts nothing but tensors and plain containers. Weights a user points to must be safetensors.
     """
     path = Path(path)
     if not path.is_file():
-        raise ConfigError(f"backbone weights {path}: no such file; pass the path of a local .safetensors/.pth file")
+        raise ConfigError(f"backbone weights {path}: no such file; pass the path of a local .safetensors file")
+    if path.suffix in (".pth", ".pt") and not shipped:
+        raise ConfigError(f"backbone weights {path}: a .pth/.pt file is a pickle, which rmdata does not load from a "
+                          "file you name; convert it once, where you trust it, with safetensors.torch.save_file("
+                          "torch.load(path, weights_only=True), 'weights.safetensors')")
     try:
         if path.suffix == ".safetensors":
             from safetensors.torch import load_file
@@ -351,26 +357,23 @@ def read_state_dict(path: Path) -> dict[str, Tensor]:
         elif path.suffix in (".pth", ".pt"):
             sd = torch.load(path, map_location="cpu", weights_only=True)
         else:
-            raise ConfigError(f"backbone weights {path}: unknown format; use .safetensors, .pth or .pt")
+            raise ConfigError(f"backbone weights {path}: unknown format; use .safetensors")
     except ConfigError:
         raise
-    except Exception as e:  # a corrupt file or a pickle that holds more than tensors
+    except Exception as e:  # a corrupt file, or a pickle that holds more than tensors
         raise ConfigError(f"backbone weights {path} cannot be read as a state dict ({type(e).__name__}: {e})") from e
-    for key in ("state_dict", "model"):
-        if isinstance(sd, dict) and isinstance(sd.get(key), dict):
-            sd = sd[key]
     if not isinstance(sd, dict):
         raise ConfigError(f"backbone weights {path} hold a {type(sd).__name__}, not a state dict")
     return sd
 
 
-def load_backbone_weights(backbone: Backbone, path: Path) -> tuple[int, int]:
+def load_backbone_weights(backbone: Backbone, path: Path, *, shipped: bool = False) -> tuple[int, int]:
     """Load ``path`` into ``backbone.net``; every tensor the (trimmed) backbone has must be in the file.
 
     Extra keys (the classifier, the blocks past the deepest one used) are ignored. BatchNorm's
     ``num_batches_tracked`` counters are optional. Returns (tensors loaded, tensors the backbone has).
     """
-    sd = read_state_dict(path)
+    sd = read_state_dict(path, shipped=shipped)
     own = backbone.net.state_dict()
     needed = [k for k in own if not k.endswith("num_batches_tracked")]
     fits = {k: v for k, v in sd.items() if k in own and isinstance(v, Tensor) and v.shape == own[k].shape}
@@ -403,7 +406,7 @@ def make_backbone(name: str, *, pretrained: bool | None = None, weights: Path | 
     if weights is not None:
         load_backbone_weights(backbone, Path(weights))
     elif shipped is not None and pretrained is not False:
-        load_backbone_weights(backbone, shipped())
+        load_backbone_weights(backbone, shipped(), shipped=True)
     if backbone.channels_last:
         backbone.to(memory_format=torch.channels_last)  # the weights too, or every convolution converts per call
     return backbone.eval()

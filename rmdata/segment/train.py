@@ -268,7 +268,7 @@ def train(cfg: TrainConfig) -> TrainSummary:
     def lr_at(s: int) -> float:
         if s < warm:
             return cfg.lr * (s + 1) / warm
-        # a Python float: numpy scalars in the optimizer's state would not load back with weights_only=True
+        # a Python float: the optimizer's numbers are stored as JSON beside its tensors
         return float(cfg.lr * 0.5 * (1 + np.cos(np.pi * (s - warm) / max(1, cfg.steps - warm))))
 
     out_size = tuple(pairs.masks.shape[1:])

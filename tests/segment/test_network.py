@@ -185,17 +185,21 @@ def test_lite0_loads_its_shipped_imagenet_weights_and_can_start_random():
     assert not torch.equal(random["_blocks.12._project_conv.weight"], shipped["_blocks.12._project_conv.weight"])
 
 
-def test_weights_load_from_safetensors_and_pth_files(tmp_path):
+def test_weights_load_from_safetensors_and_pth_files_are_refused(tmp_path):
     torch.manual_seed(0)
     source = make_backbone("resnet50")
     path = tmp_path / "resnet50.safetensors"
     save_file({k: v.contiguous() for k, v in source.net.state_dict().items()}, str(path))
     loaded = make_backbone("resnet50", weights=path).net.state_dict()
     assert all(torch.equal(v, loaded[k]) for k, v in source.net.state_dict().items())
-    pth = tmp_path / "lite0.pth"
-    torch.save({"state_dict": _lite0_file_state()}, pth)  # a wrapped checkpoint is unwrapped
-    lite = make_backbone(LITE0, pretrained=False, weights=pth).net.state_dict()
+    wrapped = tmp_path / "lite0.safetensors"
+    save_file({k: v.contiguous() for k, v in _lite0_file_state().items()}, str(wrapped))
+    lite = make_backbone(LITE0, pretrained=False, weights=wrapped).net.state_dict()
     assert torch.equal(lite["_conv_stem.weight"], _lite0_file_state()["_conv_stem.weight"])
+    pth = tmp_path / "lite0.pth"
+    torch.save({"state_dict": _lite0_file_state()}, pth)
+    with pytest.raises(ConfigError, match="is a pickle"):  # a file the user names is data: never unpickled
+        make_backbone(LITE0, pretrained=False, weights=pth)
 
 
 def test_bad_backbones_and_weights_are_config_errors(tmp_path):
@@ -204,9 +208,9 @@ def test_bad_backbones_and_weights_are_config_errors(tmp_path):
     with pytest.raises(ConfigError, match="no such file"):
         make_backbone(LITE0, weights=tmp_path / "missing.safetensors")
     partial = {k: v for i, (k, v) in enumerate(_lite0_file_state().items()) if i % 2}
-    torch.save(partial, tmp_path / "partial.pt")
+    save_file({k: v.contiguous() for k, v in partial.items()}, str(tmp_path / "partial.safetensors"))
     with pytest.raises(ConfigError, match=r"\d+ of \d+ tensors matched"):
-        make_backbone(LITE0, weights=tmp_path / "partial.pt")
+        make_backbone(LITE0, weights=tmp_path / "partial.safetensors")
     (tmp_path / "weights.bin").write_bytes(b"\0")
     with pytest.raises(ConfigError, match="unknown format"):
         make_backbone(LITE0, weights=tmp_path / "weights.bin")

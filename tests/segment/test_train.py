@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from rmdata.errors import ConfigError, PartNotFound
-from rmdata.segment.checkpoint import load_checkpoint, read_meta
+from rmdata.segment.checkpoint import load_checkpoint, load_optimizer_state, read_meta
 from rmdata.segment.database import add_pair_arrays, load_database
 from rmdata.segment.evaluate import EvalReport, QueryFrame, evaluate
 from rmdata.segment.segmenter import Segmenter, spread
@@ -84,6 +84,20 @@ def test_a_checkpoint_folder_is_refused_unless_resumed_and_resuming_continues_th
     assert summary.steps == 30 and read_meta(out)["training"]["steps"] == 30
     with pytest.raises(ConfigError, match="trained 30 steps already"):
         train(_cfg(tiny_db, out, steps=30, resume=True))
+
+
+def test_the_optimizer_state_round_trips_without_pickle(tiny_db, tmp_path):
+    out = tmp_path / "ck"
+    train(_cfg(tiny_db, out, steps=20))
+    assert not list(out.glob("*.pt")) and (out / "optimizer.safetensors").is_file()
+    model, _ = load_checkpoint(out)
+    state = load_optimizer_state(out, 20)
+    assert state is not None and load_optimizer_state(out, 19) is None  # another step's state is not taken
+    optim = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-3)
+    optim.load_state_dict(state)
+    saved = optim.state_dict()["state"]
+    assert saved and all(torch.is_tensor(v["exp_avg"]) and v["exp_avg"].abs().sum() > 0 for v in saved.values())
+    assert optim.param_groups[0]["weight_decay"] == pytest.approx(1e-4)
 
 
 def test_a_folder_that_is_no_checkpoint_says_so(tmp_path):
