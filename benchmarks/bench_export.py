@@ -1,7 +1,9 @@
 """Export speed against each ecosystem's own floor, measured in one run on the same episodes:
 
 - LeRobot v3: rmdata's export (frames per second) next to LeRobot's own recording loop of the same frames
-  (create / add_frame / save_episode / finalize, written plainly; ``_export_lerobot.py``);
+  (create / add_frame / save_episode / finalize, written plainly, each episode read back and turned into frames as
+  it goes, as the rosbag2 loop reads its episodes), and next to those LeRobot calls alone fed frames decoded
+  beforehand (the writer's floor; ``_export_lerobot.py``);
 - rosbag2: rmdata's export (messages per second) next to a plain rosbags Writer loop of the same messages
   (``_export_rosbag.py``).
 
@@ -46,6 +48,8 @@ def main() -> None:
     print(f"source: {args.source or f'{args.episodes} test episodes of {args.rounds} rounds'}")
     print(f"LeRobot v3  rmdata {le['rmdata_fps']:8.1f} frames/s   LeRobot's own loop {le['lerobot_fps']:8.1f} frames/s"
           f"   ratio {le['ratio']:.2f}  (target >= 1.0)")
+    print(f"            LeRobot's writer alone, frames decoded beforehand {le['writer_fps']:8.1f} frames/s"
+          f"   ratio {le['writer_ratio']:.2f}  (what reading and crash safety cost)")
     print(f"rosbag2     rmdata {ros['rmdata_msgs_per_s']:8.1f} msgs/s     plain rosbags loop "
           f"{ros['plain_msgs_per_s']:8.1f} msgs/s     ratio {ros['ratio']:.2f}  (target >= 1.0)")
 
