@@ -11,7 +11,7 @@
 Targets: mIoU >= 0.80 (seen parts, held-out scenes); <= 50 ms per frame; pretrained beats random init; axis error
 <= 10 degrees and centre error <= 1 cm.
 
-    .venv/bin/python benchmarks/bench_segment.py                 # ~10 min: renders 68 scenes, trains the random row
+    .venv/bin/python benchmarks/bench_segment.py                 # ~30 min: renders 68 scenes, trains the random row
     .venv/bin/python benchmarks/bench_segment.py --per-view 2    # fewer scenes
 """
 
@@ -25,14 +25,43 @@ import time
 from pathlib import Path
 
 
+def _training_database(recipe: dict, database: Path, work: Path) -> Path:
+    """The database ``recipe`` (a checkpoint's training record) was trained on: where it says, else rebuilt from its
+    support seeds (``datasets/build_segmenter.sh`` removes its training scenes after the run) and checked to be the
+    same by its id; ``database`` when the recipe names neither."""
+    from rmdata.segment.build import BuildConfig, build_database
+    from rmdata.segment.database import INDEX_NAME, load_database
+    from rmdata.segment.train import database_id
+
+    recorded = Path(recipe.get("database", ""))
+    if (recorded / INDEX_NAME).is_file():
+        return recorded
+    seeds = recipe.get("support_seeds")
+    if not seeds:
+        return database
+    out = work / "train_db"
+    print(f"rebuilding the training scenes (support seeds {seeds['first']}-{seeds['first'] + seeds['count'] - 1})...",
+          file=sys.stderr, flush=True)
+    build_database(BuildConfig(out=out, seeds=int(seeds["count"]), first_seed=int(seeds["first"]),
+                               image_size=int(recipe["image_size"][0]), query_seeds=0,
+                               held_out_parts=tuple(recipe.get("held_out_parts", ())), progress=False))
+    got = database_id(load_database(out))
+    if got != recipe.get("database_id"):
+        raise SystemExit(f"the rebuilt training scenes differ from the checkpoint's ({got} != "
+                         f"{recipe.get('database_id')}); pass --random-checkpoint")
+    return out
+
+
 def _random_row(checkpoint: Path, database: Path, work: Path, steps: int | None) -> Path:
-    """The random-init twin of ``checkpoint``: the same backbone and recipe, the backbone's weights not loaded."""
+    """The random-init twin of ``checkpoint``: the same backbone, recipe and training scenes, the backbone's
+    weights not loaded."""
     from rmdata.segment.checkpoint import read_meta
     from rmdata.segment.train import TrainConfig, train
 
     meta = read_meta(checkpoint)
     recipe = meta["training"]
-    cfg = TrainConfig(database=database, out=work / "random", backbone=meta["config"]["backbone"], pretrained=False,
+    cfg = TrainConfig(database=_training_database(recipe, database, work), out=work / "random",
+                      backbone=meta["config"]["backbone"], pretrained=False,
                       shots=int(recipe["shots"]), n_keep=meta["config"].get("n_keep"),
                       steps=int(steps or recipe["steps"]), batch=int(recipe["batch"]), lr=float(recipe["lr"]),
                       seed=int(recipe["seed"]), flip=bool(recipe.get("flip", False)), progress=sys.stderr.isatty())

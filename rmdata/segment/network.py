@@ -16,15 +16,19 @@ The steps, in the appendix's words and symbols:
    [head_i:tail_i]; the coarse mask C^l = A^l M^l = sum_i A_i^l M_i^l, M^l the support masks area-resized to the
    level (the part's share of each cell).
 4. The *top-down refiner*: F^4 = conv(C^4), F^{l-1} = conv(concat[Upsample(F^l), C^{l-1}]) down to F^2 (stride 8),
-   then F^1 = conv(concat[Upsample(F^2), x_q^1, AvgPool(X_S'^1)]) at stride 4, a 1x1 classifier to two logits,
-   and a bilinear upsampling to the query's size.
+   then F^1 = conv(concat[Upsample(F^2), x_q^1, AvgPool(X_S'^1)]) at stride 4; rmdata adds one image-guided step,
+   F^0 = conv(concat[Upsample(F^1), AvgPool_2(I_q)]) at stride 2, then a 1x1 classifier to two logits and a
+   bilinear upsampling to the query's size. The stride-2 step sees the query's own colour edges: at stride 4 a
+   mask's border is blurred over 4 px, which costs thin parts (handles, rims) much of their IoU and lets a mask
+   spill over onto the surface beside a part, which moves its box.
 
 The split ``encode`` / ``prune`` / ``forward_features`` lets a caller encode the supports of a part once and run
-only the query's encode and ``forward_features`` per frame, and lets training cache a frozen backbone's features;
-``prepare_supports`` / ``forward_prepared`` also keep the supports' half of the correlation across frames. With the
-frozen, pretrained lite0 a 256x256 frame against 5 cached supports takes ~35 ms on one CPU core (~15 ms of it the
-encoder, ~7 ms the stride-8 attention). Everything trainable sits in ``Segm.head`` (``head_state_dict``: 0.3 MB
-for lite0, 1.5 MB for Swin-B, 3.8 MB for the ResNets).
+only the query's encode and ``forward_features`` (its features and the query image, which the last step sees) per
+frame, and lets training cache a frozen backbone's features; ``prepare_supports`` / ``forward_prepared`` also keep the
+supports' half of the correlation across frames. With the frozen, pretrained lite0 a 256x256 frame against 5 cached
+supports takes ~40 ms on one CPU core (~15 ms of it the encoder, ~7 ms the stride-8 attention, ~3 ms the stride-2
+step). Everything trainable sits in ``Segm.head`` (``head_state_dict``: 0.3 MB for lite0, 1.5 MB for Swin-B, 3.8 MB
+for the ResNets).
 """
 
 from __future__ import annotations
@@ -179,6 +183,7 @@ class SegmHead(nn.Module):
         self.reduce_query = nn.Conv2d(sum(low), hidden, 1)
         self.reduce_support = nn.Conv2d(sum(low), hidden, 1)
         self.last = _conv_block(3 * hidden, hidden)
+        self.fine = _conv_block(hidden + 3, hidden)  # the image-guided stride-2 step
         self.classify = nn.Conv2d(hidden, 2, 1)
 
     def support_scores(self, query: list[list[Tensor]], supports: list[list[Tensor]]) -> Tensor:
@@ -206,8 +211,9 @@ class SegmHead(nn.Module):
         low = torch.cat([(x / _rms(x.flatten(-2))[..., None]).mean(dim=1) for x in supports[0]], dim=1)
         return PreparedSupports(keys, level_masks, self.reduce_support(low))
 
-    def forward(self, query: list[list[Tensor]], prepared: PreparedSupports, out_size: tuple[int, int]) -> Tensor:
-        """Logits (B, 2, *out_size) from the query's grouped maps and the prepared supports."""
+    def forward(self, query: list[list[Tensor]], prepared: PreparedSupports, image: Tensor) -> Tensor:
+        """Logits (B, 2, H, W) from the query's grouped maps, the prepared supports and the query image
+        (B, 3, H, W) in [0, 1]."""
         coarse = []
         for corr, q, k, v in zip(self.corr, query[1:], prepared.keys, prepared.masks, strict=True):
             out = corr([x.flatten(-2) for x in q], k, v)
@@ -218,7 +224,10 @@ class SegmHead(nn.Module):
         q_low = torch.cat([x / _rms(x.flatten(-2))[..., None] for x in query[0]], dim=1)
         low = torch.cat([self.reduce_query(q_low), _resize(prepared.low, q_low.shape[-2:])], dim=1)
         x = self.last(torch.cat([_resize(x, low.shape[-2:]), low], dim=1))
-        return _resize(self.classify(x), out_size)
+        # Centred and scaled to about unit spread, as the normalised feature maps beside it.
+        guide = (F.avg_pool2d(image, 2) - 0.5) * 4.0
+        x = self.fine(torch.cat([_resize(x, guide.shape[-2:]), guide], dim=1))
+        return _resize(self.classify(x), image.shape[-2:])
 
 
 def _means(maps: Sequence[Tensor]) -> tuple[list[Tensor], list[Tensor]]:
@@ -235,6 +244,12 @@ def _check_masks(masks: Tensor, batch_and_n: tuple[int, ...]) -> None:
     if masks.dim() != 4 or tuple(masks.shape[:2]) != batch_and_n:
         raise ConfigError(f"support_masks must be (B, N, H, W) for (B, N) = {batch_and_n} supports, got shape "
                           f"{tuple(masks.shape)}")
+
+
+def _check_query(query: Tensor, batch: int) -> None:
+    if query.dim() != 4 or query.shape[:2] != (batch, 3):
+        raise ConfigError(f"the query image must be (B, 3, H, W) with B = {batch}, as its features; got shape "
+                          f"{tuple(query.shape)}")
 
 
 def _take(x: Tensor, index: Tensor) -> Tensor:
@@ -342,7 +357,7 @@ class Segm(nn.Module):
 
     def prepare_supports(self, support_feats: Sequence[Tensor], support_masks: Tensor) -> PreparedSupports:
         """The support half of ``forward_features`` (no pruning here), to reuse for many queries: per frame,
-        ``forward_prepared(encode(frame), prepared, size)`` then skips the supports' projections (~5 ms a frame).
+        ``forward_prepared(encode(frame), prepared, frame)`` then skips the supports' projections (~5 ms a frame).
 
         ``support_feats`` per layer (B, N, C_i, h_i, w_i); ``support_masks`` (B, N, H, W) bool or float in [0, 1],
         at any resolution (usually the supports' own). The result holds autograd graphs when gradients are on.
@@ -350,23 +365,23 @@ class Segm(nn.Module):
         _check_masks(support_masks, tuple(support_feats[0].shape[:2]))
         return self.head.prepare(self._group(support_feats), support_masks.to(support_feats[0].dtype))
 
-    def forward_prepared(
-        self, query_feats: Sequence[Tensor], prepared: PreparedSupports, out_size: tuple[int, int]
-    ) -> Tensor:
-        """Logits (B, 2, *out_size), channel 0 background, 1 the part, from the query's maps (``encode``) and
-        ``prepare_supports``' result."""
-        return self.head(self._group(query_feats), prepared, (int(out_size[0]), int(out_size[1])))
+    def forward_prepared(self, query_feats: Sequence[Tensor], prepared: PreparedSupports, query: Tensor) -> Tensor:
+        """Logits (B, 2, H, W), channel 0 background, 1 the part, from the query's maps (``encode(query)``),
+        ``prepare_supports``' result and the query image itself (B, 3, H, W), which the last step sees."""
+        _check_query(query, len(query_feats[0]))
+        return self.head(self._group(query_feats), prepared, query)
 
     def forward_features(
         self,
         query_feats: Sequence[Tensor],
         support_feats: Sequence[Tensor],
         support_masks: Tensor,
-        out_size: tuple[int, int],
+        query: Tensor,
     ) -> Tensor:
-        """Logits (B, 2, *out_size), channel 0 background, 1 the part, from cached backbone features (no pruning
-        here): ``forward_prepared(query_feats, prepare_supports(support_feats, support_masks), out_size)``."""
-        return self.forward_prepared(query_feats, self.prepare_supports(support_feats, support_masks), out_size)
+        """Logits (B, 2, H, W), channel 0 background, 1 the part, from cached backbone features and the query
+        image (no pruning here): ``forward_prepared(query_feats, prepare_supports(support_feats, support_masks),
+        query)``."""
+        return self.forward_prepared(query_feats, self.prepare_supports(support_feats, support_masks), query)
 
     def forward(self, query: Tensor, supports: Tensor, support_masks: Tensor) -> Tensor:
         """query (B, 3, H, W), supports (B, N, 3, H, W), support_masks (B, N, H, W) -> logits (B, 2, H, W)."""
@@ -381,4 +396,4 @@ class Segm(nn.Module):
             keep = self.prune(query_feats, support_feats, self.n_keep)
             support_feats = [_take(f, keep) for f in support_feats]
             support_masks = _take(support_masks, keep)
-        return self.forward_features(query_feats, support_feats, support_masks, tuple(query.shape[-2:]))
+        return self.forward_features(query_feats, support_feats, support_masks, query)

@@ -108,7 +108,8 @@ class Segmenter:
 
         sup = self.supports(part)
         with torch.inference_mode():
-            qf = self.model.encode(self._to_input(rgb))
+            x = self._to_input(rgb)
+            qf = self.model.encode(x)
             sf, sm = sup.feats, sup.masks
             keep = None
             if self.n_keep is not None and sm.shape[1] > self.n_keep:
@@ -123,7 +124,7 @@ class Segmenter:
                 if len(self._prepared) >= PREPARED_CACHE:
                     self._prepared.clear()
                 prepared = self._prepared[key] = self.model.prepare_supports(sf, sm)
-            logits = self.model.forward_prepared(qf, prepared, (self.image_size, self.image_size))
+            logits = self.model.forward_prepared(qf, prepared, x)
             # softmax over two classes, for the part: the sigmoid of the logits' difference (one map, not two)
             prob = torch.sigmoid(logits[0, 1] - logits[0, 0]).numpy().astype(np.float32, copy=False)
         h, w = rgb.shape[:2]

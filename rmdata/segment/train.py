@@ -200,11 +200,18 @@ def episode_loss(logits: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tens
 
 
 # ------------------------------------------------------------------------------------------------ the run
-def _database_id(db: SupportDatabase) -> str:
+def database_id(db: SupportDatabase) -> str:
+    """A short content id of ``db``'s index (every part's manifest): two databases built alike share it."""
     digest = hashlib.sha256()
     for e in db:
         digest.update(json.dumps(e.manifest(), sort_keys=True).encode())
     return digest.hexdigest()[:16]
+
+
+def _support_seeds(database: Path | str) -> dict | None:
+    if not (Path(database) / QUERIES_NAME).is_file():
+        return None
+    return read_queries(database).get("support_seeds")
 
 
 def _check(cfg: TrainConfig) -> None:
@@ -274,9 +281,11 @@ def train(cfg: TrainConfig) -> TrainSummary:
     out_size = tuple(pairs.masks.shape[1:])
     history: list[dict[str, float]] = []
     window: list[tuple[float, float]] = []
-    info = {"database": str(cfg.database), "database_id": _database_id(db), "parts": list(pairs.parts),
+    info = {"database": str(cfg.database), "database_id": database_id(db), "parts": list(pairs.parts),
             "held_out_parts": list(held), "pairs": len(pairs.part), "shots": cfg.shots, "batch": cfg.batch,
-            "lr": cfg.lr, "seed": cfg.seed, "flip": cfg.flip, "image_size": list(out_size)}
+            "lr": cfg.lr, "seed": cfg.seed, "flip": cfg.flip, "image_size": list(out_size),
+            # the database's scenes (queries.json), so that a database removed after training can be rebuilt
+            "support_seeds": _support_seeds(cfg.database)}
     model.train()
     with progress_bar(cfg.progress) as bar:
         task = bar.add_task("segment train", total=cfg.steps, completed=step, rate="")
@@ -292,7 +301,7 @@ def train(cfg: TrainConfig) -> TrainSummary:
                 sm = torch.stack([sm[b, keep[b]] for b in range(len(q))])
             for group in optim.param_groups:
                 group["lr"] = lr_at(step)
-            logits = model.forward_features(qf, sf, sm, out_size)
+            logits = model.forward_features(qf, sf, sm, pairs.images[q])
             loss, iou = episode_loss(logits, pairs.masks[q])
             optim.zero_grad(set_to_none=True)
             loss.backward()
@@ -312,5 +321,5 @@ def train(cfg: TrainConfig) -> TrainSummary:
                         len(pairs.part), history)
 
 
-__all__ = ["PairSet", "TrainConfig", "TrainSummary", "encode_all", "episode_loss", "held_out_parts", "load_pairs",
-           "read_queries", "sample_episodes", "train", "with_mirror_images"]
+__all__ = ["PairSet", "TrainConfig", "TrainSummary", "database_id", "encode_all", "episode_loss", "held_out_parts",
+           "load_pairs", "read_queries", "sample_episodes", "train", "with_mirror_images"]

@@ -102,9 +102,9 @@ def test_forward_prunes_before_correlating():
         qf = seg.encode(query)
         sf = [f.unflatten(0, (1, 4)) for f in seg.encode(supports.flatten(0, 1))]
         keep = seg.prune(qf, sf, 2)[0]
-        kept = seg.forward_features(qf, [f[:, keep] for f in sf], masks[:, keep], (64, 64))
+        kept = seg.forward_features(qf, [f[:, keep] for f in sf], masks[:, keep], query)
         others = [i for i in range(4) if i not in keep.tolist()]
-        dropped = seg.forward_features(qf, [f[:, others] for f in sf], masks[:, others], (64, 64))
+        dropped = seg.forward_features(qf, [f[:, others] for f in sf], masks[:, others], query)
     torch.testing.assert_close(logits, kept)
     assert not torch.allclose(logits, dropped)
 
@@ -117,11 +117,33 @@ def test_prepared_supports_serve_many_queries_as_forward_features_does():
         sf = [f.unflatten(0, (2, 3)) for f in seg.encode(supports.flatten(0, 1))]
         prepared = seg.prepare_supports(sf, masks.bool())
         for shift in (0, 8):  # two frames, one support set
-            qf = seg.encode(queries.roll(shift, dims=-1))
-            expected = seg.forward_features(qf, sf, masks, (64, 64))
-            torch.testing.assert_close(seg.forward_prepared(qf, prepared, (64, 64)), expected)
+            query = queries.roll(shift, dims=-1)
+            qf = seg.encode(query)
+            expected = seg.forward_features(qf, sf, masks, query)
+            torch.testing.assert_close(seg.forward_prepared(qf, prepared, query), expected)
     with pytest.raises(ConfigError, match="support_masks must be"):
         seg.prepare_supports(sf, masks[:, :2])
+
+
+def test_the_last_step_sees_the_query_image_at_stride_two():
+    # With the features and supports fixed, the image alone changes the logits (the image-guided step), and mostly
+    # where it changed: an edit of one 8x8 block moves the logits there far more than in the far corner (GroupNorm
+    # spreads a little everywhere).
+    torch.manual_seed(0)
+    seg = Segm(LITE0).eval()
+    query, supports, masks = _episode(1, 2, 64, seed=3)
+    with torch.no_grad():
+        qf = seg.encode(query)
+        prepared = seg.prepare_supports([f.unflatten(0, (1, 2)) for f in seg.encode(supports.flatten(0, 1))], masks)
+        base = seg.forward_prepared(qf, prepared, query)
+        edited = query.clone()
+        edited[..., 40:48, 40:48] = 1.0 - edited[..., 40:48, 40:48]
+        moved = seg.forward_prepared(qf, prepared, edited)
+    change = (moved - base).abs().amax(dim=1)[0]
+    assert change[40:48, 40:48].mean() > 1e-4
+    assert change[40:48, 40:48].mean() > 10 * change[:16, :16].mean()
+    with pytest.raises(ConfigError, match="query image must be"):
+        seg.forward_prepared(qf, prepared, query[:, :2])
 
 
 def test_the_coarse_mask_is_the_attended_supports_mask():

@@ -14,7 +14,7 @@ from rmdata.segment.checkpoint import load_checkpoint, load_optimizer_state, rea
 from rmdata.segment.database import add_pair_arrays, load_database
 from rmdata.segment.evaluate import EvalReport, QueryFrame, evaluate
 from rmdata.segment.segmenter import Segmenter, spread
-from rmdata.segment.train import TrainConfig, load_pairs, sample_episodes, train
+from rmdata.segment.train import TrainConfig, database_id, load_pairs, sample_episodes, train
 
 SIZE = 64
 COLOURS = {"red square": (220, 40, 40), "blue square": (40, 60, 220), "green square": (40, 200, 60)}
@@ -39,7 +39,8 @@ def tiny_db(tmp_path_factory):
         for seed in range(6):
             rgb, mask = scene(100 * k + seed, part)
             add_pair_arrays(root, part, rgb, mask, source="synthetic", camera="c", seed=seed)
-    (root / "queries.json").write_text(json.dumps({"held_out_parts": ["green square"], "queries": []}))
+    (root / "queries.json").write_text(json.dumps({"held_out_parts": ["green square"], "queries": [],
+                                                   "support_seeds": {"first": 0, "count": 6}}))
     return root
 
 
@@ -66,6 +67,9 @@ def test_training_lowers_the_loss_and_writes_a_checkpoint_that_loads(tiny_db, tm
     assert last < first, summary.history
     meta = read_meta(tmp_path / "ck")
     assert meta["training"]["steps"] == 40 and meta["training"]["held_out_parts"] == ["green square"]
+    # what a benchmark needs to rebuild training scenes removed after the run, and to check they are the same
+    assert meta["training"]["support_seeds"] == {"first": 0, "count": 6}
+    assert meta["training"]["database_id"] == database_id(load_database(tiny_db))
     model, _ = load_checkpoint(tmp_path / "ck")
     assert not model.training
     x = torch.rand(1, 3, SIZE, SIZE)
