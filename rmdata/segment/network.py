@@ -128,26 +128,27 @@ def _rms(x: Tensor) -> Tensor:
 
 
 def _attend_inference(fq: Tensor, fs: Tensor, m: Tensor, rows: int = 256) -> Tensor:
-    """softmax(fq fs^T) m without autograd, by blocks of query rows: what keeps stride 8 at ~7 ms on one core.
+    """softmax(fq fs^T) m without autograd, by blocks of query rows: what keeps stride 8 at ~6 ms on one core.
 
     At 256x256 with 5 supports the logits are 1024 x 5120 floats (21 MB); a fresh tensor that large costs page
-    faults on every call (blocks of 256 rows are reused by the allocator). Where logits can lie more than ~87 below
-    their row's maximum, exp() gives subnormal floats, which x86 handles several times slower: then the block is
-    shifted and clamped at -80 in place (e^-80 ~ 2e-35 is a normal float, and no weight that matters). The bound
-    on the spread, 2 max|fq| max|fs|, is cheap; an untrained head's is ~20.
+    faults on every call (blocks of 256 rows are reused by the allocator). The softmax is exp() in place and one
+    product with [m, 1], which gives its numerator and denominator together (no max pass, no division of the whole
+    block: ~1.3 ms less than torch.softmax at stride 8). That needs the logits bounded: |logit| <= max|fq| max|fs|,
+    half the cheap bound ``spread``. Below 80 every exp() lies within e^+-40, normal floats without overflow. Above
+    it, each row is shifted by its maximum and clamped at -80 first (e^-80 ~ 2e-35 is a normal float, and no weight
+    that matters), because x86 handles the subnormal floats of exp() below ~-87 several times slower. An untrained
+    head's spread is ~20.
     """
     spread = 2 * fq.norm(dim=-1).amax() * fs.norm(dim=-1).amax()
     safe = bool(spread < 80.0)
-    values = torch.cat([m, torch.ones_like(m)], dim=-1)  # one product gives the softmax's numerator and denominator
+    values = torch.cat([m, torch.ones_like(m)], dim=-1)
     fs_t = fs.transpose(-1, -2)
     out = []
     for i in range(0, fq.shape[-2], rows):
         logits = fq[..., i : i + rows, :] @ fs_t
-        if safe:
-            out.append((torch.softmax(logits, dim=-1) @ m).squeeze(-1))
-            continue
-        logits.sub_(logits.amax(dim=-1, keepdim=True)).clamp_(min=-80.0).exp_()
-        num_den = logits @ values
+        if not safe:
+            logits.sub_(logits.amax(dim=-1, keepdim=True)).clamp_(min=-80.0)
+        num_den = logits.exp_() @ values
         out.append(num_den[..., 0] / num_den[..., 1])
     return torch.cat(out, dim=-1)
 
@@ -226,7 +227,9 @@ class SegmHead(nn.Module):
         x = self.last(torch.cat([_resize(x, low.shape[-2:]), low], dim=1))
         # Centred and scaled to about unit spread, as the normalised feature maps beside it.
         guide = (F.avg_pool2d(image, 2) - 0.5) * 4.0
-        x = self.fine(torch.cat([_resize(x, guide.shape[-2:]), guide], dim=1))
+        # channels_last: oneDNN's 3x3 convolution at this size runs ~2x faster in it on CPU (1.7 -> 0.7 ms)
+        fine_in = torch.cat([_resize(x, guide.shape[-2:]), guide], dim=1).contiguous(memory_format=torch.channels_last)
+        x = self.fine(fine_in)
         return _resize(self.classify(x), image.shape[-2:])
 
 
