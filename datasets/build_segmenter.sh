@@ -9,7 +9,7 @@
 # scenes raised the held-out scenes' mIoU from 0.81 to 0.83, mostly on thin parts (spoon handle 0.58 -> 0.76); the
 # query seeds (10000 on) stay unseen. `benchmarks/bench_segment.py` rebuilds the same scenes for its random-init row.
 #
-#   datasets/build_segmenter.sh            # into datasets/segmenter (replaces it; ~25 min on two cores)
+#   datasets/build_segmenter.sh            # into datasets/segmenter (replaces it; ~20 min on two cores)
 #   datasets/build_segmenter.sh OUT        # elsewhere
 set -euo pipefail
 cd "$(dirname "$0")/.."
