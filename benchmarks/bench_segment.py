@@ -11,7 +11,7 @@
 Targets: mIoU >= 0.80 (seen parts, held-out scenes); <= 50 ms per frame; pretrained beats random init; axis error
 <= 10 degrees and centre error <= 1 cm.
 
-    .venv/bin/python benchmarks/bench_segment.py                 # ~30 min: renders 68 scenes, trains the random row
+    .venv/bin/python benchmarks/bench_segment.py                 # ~15-30 min: renders 68 scenes, trains the random row
     .venv/bin/python benchmarks/bench_segment.py --per-view 2    # fewer scenes
 """
 
