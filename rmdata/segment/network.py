@@ -26,7 +26,7 @@ The split ``encode`` / ``prune`` / ``forward_features`` lets a caller encode the
 only the query's encode and ``forward_features`` (its features and the query image, which the last step sees) per
 frame, and lets training cache a frozen backbone's features; ``prepare_supports`` / ``forward_prepared`` also keep the
 supports' half of the correlation across frames. With the frozen, pretrained lite0 a 256x256 frame against 5 cached
-supports takes ~40 ms on one CPU core (~15 ms of it the encoder, ~7 ms the stride-8 attention, ~3 ms the stride-2
+supports takes ~40 ms on one CPU core (~15 ms of it the encoder, ~6 ms the stride-8 attention, ~2 ms the stride-2
 step). Everything trainable sits in ``Segm.head`` (``head_state_dict``: 0.3 MB for lite0, 1.5 MB for Swin-B, 3.8 MB
 for the ResNets).
 """

@@ -106,11 +106,16 @@ def read_queries(database: Path | str) -> dict[str, Any]:
     return queries
 
 
+def _queries_field(database: Path | str, key: str, default: Any) -> Any:
+    """One field of the database's queries.json; ``default`` when it lacks the field or has no queries.json."""
+    if not (Path(database) / QUERIES_NAME).is_file():
+        return default
+    return read_queries(database).get(key, default)
+
+
 def held_out_parts(database: Path | str) -> tuple[str, ...]:
     """The held-out parts queries.json names (none when the database has no queries.json)."""
-    if not (Path(database) / QUERIES_NAME).is_file():
-        return ()
-    return tuple(read_queries(database).get("held_out_parts", ()))
+    return tuple(_queries_field(database, "held_out_parts", ()))
 
 
 def load_pairs(db: SupportDatabase, exclude: tuple[str, ...], min_frames: int = 2) -> PairSet:
@@ -208,12 +213,6 @@ def database_id(db: SupportDatabase) -> str:
     return digest.hexdigest()[:16]
 
 
-def _support_seeds(database: Path | str) -> dict | None:
-    if not (Path(database) / QUERIES_NAME).is_file():
-        return None
-    return read_queries(database).get("support_seeds")
-
-
 def _check(cfg: TrainConfig) -> None:
     problems = [f"{name} must be at least 1, not {getattr(cfg, name)}" for name in ("shots", "steps", "batch",
                                                                                    "save_every")
@@ -285,7 +284,7 @@ def train(cfg: TrainConfig) -> TrainSummary:
             "held_out_parts": list(held), "pairs": len(pairs.part), "shots": cfg.shots, "batch": cfg.batch,
             "lr": cfg.lr, "seed": cfg.seed, "flip": cfg.flip, "image_size": list(out_size),
             # the database's scenes (queries.json), so that a database removed after training can be rebuilt
-            "support_seeds": _support_seeds(cfg.database)}
+            "support_seeds": _queries_field(cfg.database, "support_seeds", None)}
     model.train()
     with progress_bar(cfg.progress) as bar:
         task = bar.add_task("segment train", total=cfg.steps, completed=step, rate="")
