@@ -45,8 +45,9 @@ are kept as hard links. The next export (under an flock on ``<out>``, so that tw
 - no journal (killed before publishing): the staging folder is dropped, ``<out>`` was never touched;
 - anything else (the counts disagree some other way): ConfigError, nothing is changed.
 So after a kill at any moment ``<out>`` loads with the episodes of every batch committed before it, and a rerun
-completes the export with no episode twice; a kill loses at most the batch being written. A commit costs a reopened
-writer (~0.2 s) and one data, video and episodes-metadata file. Episode files are read, checked and decoded one episode
+completes the export with no episode twice; a kill loses at most the batch being written (by default the episodes of
+the last ``batch_seconds``, 30 s). A commit costs a reopened writer (~0.2 s) and one data, video and episodes-metadata
+file. Episode files are read, checked and decoded one episode
 ahead in a thread (``_prefetched``), while LeRobot encodes the one before; a file that fails to load or check is found
 before any of its frames is written: the batch's earlier episodes are committed, then the error raised. An error inside
 LeRobot drops the batch.
@@ -122,8 +123,10 @@ class LeRobotExportConfig:
     fps: frames per second of the dataset: one frame per round, so rounds are 1/fps seconds apart.
     progress: show a progress bar (rich) on the terminal.
     batch_episodes, batch_seconds: a batch of episodes is written into one staging dataset and committed at once;
-        it closes after ``batch_episodes`` episodes or at the first episode end ``batch_seconds`` after it opened,
-        whichever comes first, and at the end. A kill loses at most the batch being written.
+        it closes at the first episode end ``batch_seconds`` after it opened, after ``batch_episodes`` episodes if
+        set, and at the end. A kill loses at most the batch being written: by default the last ~30 s of work. The
+        bound is time rather than a count because a commit's cost is fixed (~0.2 s for a reopened writer): batches of
+        30 s keep it under 1 %, where batches of 16 short episodes (~1.6 s) cost 8-10 % of the export.
     """
 
     selection: ExportSelection
@@ -132,7 +135,7 @@ class LeRobotExportConfig:
     image_mode: str = "video"
     fps: int = 1
     progress: bool = False
-    batch_episodes: int = 16
+    batch_episodes: int | None = None
     batch_seconds: float = 30.0
 
 
@@ -320,7 +323,8 @@ class _Batch:
         self.sources.append(src)
 
     def full(self) -> bool:
-        return (len(self.sources) >= self.cfg.batch_episodes
+        count = self.cfg.batch_episodes
+        return ((count is not None and len(self.sources) >= count)
                 or time.monotonic() - self.opened >= self.cfg.batch_seconds)
 
     def commit(self, lines: list[dict[str, Any]]) -> None:
@@ -393,8 +397,8 @@ def export_lerobot(cfg: LeRobotExportConfig) -> ExportSummary:
         raise ConfigError(f"fps must be a positive whole number, not {cfg.fps!r}")
     if not cfg.repo_id or "/" not in cfg.repo_id:
         raise ConfigError(f"repo_id must read <owner>/<name>, not {cfg.repo_id!r}")
-    if not isinstance(cfg.batch_episodes, int) or cfg.batch_episodes < 1:
-        raise ConfigError(f"batch_episodes must be a positive whole number, not {cfg.batch_episodes!r}")
+    if cfg.batch_episodes is not None and (not isinstance(cfg.batch_episodes, int) or cfg.batch_episodes < 1):
+        raise ConfigError(f"batch_episodes must be a positive whole number or None, not {cfg.batch_episodes!r}")
     if not isinstance(cfg.batch_seconds, (int, float)) or not cfg.batch_seconds >= 0:
         raise ConfigError(f"batch_seconds must be a number of seconds >= 0, not {cfg.batch_seconds!r}")
     files = selected_files(cfg.selection)
