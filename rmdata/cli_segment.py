@@ -62,6 +62,8 @@ def _segment_train(args: argparse.Namespace) -> int:
 
 
 def _segment_eval(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from rmdata.segment.evaluate import evaluate, grid_png, render_queries
     from rmdata.segment.segmenter import Segmenter
     from rmdata.segment.train import held_out_parts
@@ -70,10 +72,14 @@ def _segment_eval(args: argparse.Namespace) -> int:
     frames = render_queries(args.db, per_view=args.per_view, tasks=_names(args.tasks), progress=not args.no_progress)
     report = evaluate(seg, frames, held_out_parts(args.db))
     if args.json:
-        rows = {name: {"held_out": p.held_out, "queries": p.queries, "iou": p.iou} for name, p in report.parts.items()}
+        rows = {name: {"held_out": p.held_out, "queries": p.queries, "iou": p.iou,
+                       "axis_deg": float(np.mean(p.axis_deg)) if p.axis_deg else None,
+                       "centre_m": float(np.mean(p.centre_m)) if p.centre_m else None}
+                for name, p in report.parts.items()}
         print(json.dumps({"miou_seen": report.miou(False), "miou_held_out": report.miou(True),
                           "fb_iou_seen": report.fb_iou(False), "fb_iou_held_out": report.fb_iou(True),
-                          "axis_seen": report.axis(False), "seconds_per_query": report.seconds_per_query,
+                          "axis_seen": report.axis(False), "truth_vs_exact_seen": report.axis(False, truth=True),
+                          "seconds_per_query": report.seconds_per_query,
                           "parts": rows}, indent=2))
     else:
         print(report.table())

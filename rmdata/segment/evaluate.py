@@ -94,6 +94,9 @@ class PartScore:
     union: int = 0
     axis_deg: list[float] = field(default_factory=list)
     centre_m: list[float] = field(default_factory=list)
+    # the true mask's box against the simulator's exact one: what the cleaning and the fit cost, with no segmenter
+    truth_axis_deg: list[float] = field(default_factory=list)
+    truth_centre_m: list[float] = field(default_factory=list)
 
     @property
     def iou(self) -> float:
@@ -115,11 +118,13 @@ class EvalReport:
         fi, fu, bi, bu = self.fb[held_out]
         return 0.5 * (fi / fu + bi / bu) if fu and bu else None
 
-    def axis(self, held_out: bool) -> tuple[float | None, float | None, int]:
+    def axis(self, held_out: bool, truth: bool = False) -> tuple[float | None, float | None, int]:
         """(mean longitudinal-axis error in degrees over elongated parts, mean centre error in metres, queries whose
-        centre was measured)."""
-        deg = [d for p in self.parts.values() if p.held_out == held_out for d in p.axis_deg]
-        cen = [c for p in self.parts.values() if p.held_out == held_out for c in p.centre_m]
+        centre was measured): predicted against true masks' boxes, or with ``truth`` true masks' boxes against the
+        simulator's exact ones."""
+        rows = [p for p in self.parts.values() if p.held_out == held_out]
+        deg = [d for p in rows for d in (p.truth_axis_deg if truth else p.axis_deg)]
+        cen = [c for p in rows for c in (p.truth_centre_m if truth else p.centre_m)]
         return (float(np.mean(deg)) if deg else None, float(np.mean(cen)) if cen else None, len(cen))
 
     def table(self) -> str:
@@ -133,9 +138,19 @@ class EvalReport:
             deg, cen, _ = self.axis(held)
             lines.append(f"| {name} | {n} | {f(self.miou(held))} | {f(self.fb_iou(held))} | {f(deg, '{:.1f}')} | "
                          f"{f(None if cen is None else cen * 100, '{:.2f}')} |")
-        lines += ["", "| part | held out | queries | IoU |", "|---|---|---|---|"]
+        deg, cen, n = self.axis(False, truth=True)
+        if n:
+            lines += ["", f"true masks' boxes against the simulators' exact boxes, seen parts ({n} queries): axis "
+                          f"{f(deg, '{:.1f}')} deg, centre {f(None if cen is None else cen * 100, '{:.2f}')} cm"]
+
+        def mean(v: list[float], scale: float, fmt: str) -> str:
+            return fmt.format(scale * float(np.mean(v))) if v else "-"
+
+        lines += ["", "| part | held out | queries | IoU | axis error (deg) | centre error (cm) |",
+                  "|---|---|---|---|---|---|"]
         for p in sorted(self.parts.values(), key=lambda p: (p.held_out, p.part)):
-            lines.append(f"| {p.part} | {'yes' if p.held_out else 'no'} | {p.queries} | {p.iou:.3f} |")
+            lines.append(f"| {p.part} | {'yes' if p.held_out else 'no'} | {p.queries} | {p.iou:.3f} | "
+                         f"{mean(p.axis_deg, 1.0, '{:.1f}')} | {mean(p.centre_m, 100.0, '{:.2f}')} |")
         return "\n".join(lines)
 
 
@@ -181,6 +196,12 @@ def evaluate(segmenter: Segmenter, frames: list[QueryFrame], held_out: tuple[str
             acc[2] += pred.size - union
             acc[3] += pred.size - inter
             got, want = _box(name, frame, pred), _box(name, frame, truth)
+            exact = frame.exact.get(name)
+            if want is not None and exact is not None:
+                score.truth_centre_m.append(float(np.linalg.norm(want.center - exact.center)))
+                if exact.size[0] >= ELONGATED * exact.size[1]:
+                    score.truth_axis_deg.append(direction_angle_deg(want.longitudinal, exact.longitudinal,
+                                                                    signed=False))
             if got is not None and want is not None:
                 score.centre_m.append(float(np.linalg.norm(got.center - want.center)))
                 # The longitudinal axis is only defined on an elongated part (a ball's or a cube's is any

@@ -4,6 +4,7 @@ and the evaluation's scores."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ import torch
 from rmdata.errors import ConfigError, PartNotFound
 from rmdata.segment.checkpoint import load_checkpoint, load_optimizer_state, read_meta
 from rmdata.segment.database import add_pair_arrays, load_database
-from rmdata.segment.evaluate import EvalReport, QueryFrame, evaluate
+from rmdata.segment.evaluate import EvalReport, QueryFrame, _box, evaluate
 from rmdata.segment.segmenter import Segmenter, spread
 from rmdata.segment.train import TrainConfig, database_id, load_pairs, sample_episodes, train
 
@@ -178,3 +179,17 @@ def test_scores_are_one_for_the_true_masks_and_zero_for_none(tiny_db):
     worst = evaluate(_Oracle(db, truth, empty=True), frames, ("green square",), min_pixels=1)
     assert worst.miou(False) == 0.0 and 0.0 < worst.fb_iou(False) < 0.6
     assert "held-out parts" in worst.table()
+
+
+def test_true_masks_are_scored_against_the_exact_boxes_where_a_frame_has_them(tiny_db):
+    db = load_database(tiny_db)
+    frames, truth = _frames(tiny_db)
+    shift = np.array([0.0, 0.02, 0.0])
+    for frame in frames:  # "exact" boxes 2 cm off the true masks' own: the reference's error is those 2 cm
+        box = _box("red square", frame, frame.masks["red square"])
+        frame.exact["red square"] = replace(box, center=box.center + shift)
+    report = evaluate(_Oracle(db, truth), frames, ("green square",), min_pixels=1)
+    _, centre, n = report.axis(False, truth=True)
+    assert n == 3 and centre == pytest.approx(0.02, abs=1e-9)
+    assert report.axis(False)[1] == pytest.approx(0.0, abs=1e-9)  # predicted against true masks: unchanged
+    assert "exact boxes, seen parts (3 queries)" in report.table() and "2.00 cm" in report.table()
