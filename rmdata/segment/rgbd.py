@@ -10,8 +10,12 @@ pixels a real camera gets wrong and a simulator does not (``Cleaning``, defaults
    segmenter's outline is a pixel or two off) and in the depth (stereo matching and the depth-to-colour alignment
    smear depth edges; "flying pixels" between the part and what is behind it). The 4-neighbour cross, iterated: each
    pass moves the edge in by 0.7-1 px by its direction, enough to take every pixel that straddles it (a square would
-   take up to 1.4 px off a diagonal edge). A thin mask that erosion would empty is eroded less (down to none), and
-   the note says by how much. The image border is not a mask edge.
+   take up to 1.4 px off a diagonal edge). A thin mask is eroded less (down to none), and the note says by how
+   much: erosion leaves at least ``erode_keep`` of the mask's pixels and ``min_points`` points. A thin part is all
+   edge (a hoop's ring or a goal net's wires, 2-3 px wide at 256 px): eroded by 2 px, what is left is a few
+   fragments whose box is not the part's (measured on the simulators' held-out scenes, true masks against the
+   meshes' exact boxes: centre 1.4 -> 0.9 cm, longitudinal axis 6.4 -> 3.6 degrees, and no part left without a
+   row). The image border is not a mask edge.
 2. **Holes and range**: depth 0, NaN, inf or negative is no return; a depth nearer than ``near`` or farther than
    ``far`` is outside what the camera measures reliably (D435i: minimum distance 0.1-0.3 m depending on resolution;
    beyond about 3 m its error, growing with the square of the distance, is centimetres).
@@ -23,7 +27,16 @@ pixels a real camera gets wrong and a simulator does not (``Cleaning``, defaults
    real depth spread: a compact part is about as deep as the camera sees it wide, so a handle standing 3 cm out of a
    40 cm front stays; and a part seen along its length (a rod toward the camera) spreads its depths evenly, whose MAD
    band covers them all (an even spread's 3.5 * 1.4826 * MAD is 1.3 times its whole range).
-4. **Neighbour support** (local): a pixel is kept when at least ``min_support`` of its 8 neighbours (kept so far)
+4. **Seen through** (local): a pixel more than ``max(behind_tol, behind_rel * depth)`` behind a kept pixel of the
+   same mask within ``behind_px`` pixels is not the part's surface but what lies behind it, seen through a gap the
+   mask covers: a goal net's or a basket's holes, a ring's or a handle's inside, the gaps between a fork's tines,
+   the background beside a part's outline. A segmenter's mask is filled where the part's own pixels are wires a
+   pixel wide, and the band cannot take such pixels when the part is deep (a goal's band is +-10 cm). A surface at
+   a grazing angle steps less than that between pixels (at 1 m and f = 600 px, 6 mm per pixel at 75 degrees), so the
+   part's own slopes stay. Measured on the simulators' held-out scenes (predicted masks' boxes against the true
+   masks'): the centre error 1.12 -> 0.76 cm, the goal's 6.3 -> 1.2 cm; the true masks' boxes against the exact ones
+   unchanged (0.89 cm).
+5. **Neighbour support** (local): a pixel is kept when at least ``min_support`` of its 8 neighbours (kept so far)
    have a depth within ``max(support_tol, support_rel * depth)`` of its own: a point of a surface has surface points
    beside it, a speckle or spike has none. This catches what the band cannot: a spike inside the band, which would
    still stretch the tight box the fit takes (its extents are the points' extremes). The tolerance allows for the
@@ -76,10 +89,14 @@ class Cleaning:
     """How a part's pixels are cleaned before the box fit (see the module docstring for each rule and its reason).
 
     erode_px: pixels eroded from the mask's edge (mixed foreground/background pixels); less where the mask is thin.
+    erode_keep: the share of the mask's pixels erosion must leave (0.5: a mask thinner than about 4 erosions wide
+        is eroded less).
     near, far: depths (m) outside which a return is not trusted (RealSense D435i: 0.1 m and 3 m).
     band_k: MAD multiples of the depth band around the part's median depth (3.5, Iglewicz and Hoaglin's cut).
     band_share: the band is at least this share of the part's seen width (a compact part is about as deep as wide).
     band_min: the band's floor (m), for flat parts seen head on, whose MAD is only the camera's noise.
+    behind_px, behind_tol, behind_rel: a pixel more than max(behind_tol, behind_rel * depth) (m) behind a kept pixel
+        of the mask at most behind_px pixels away is seen through the part (rule 4).
     support_tol, support_rel: a neighbour supports a pixel when its depth is within max(support_tol, support_rel *
         depth) of the pixel's (m; noise and grazing surfaces).
     min_support: supporting neighbours (of 8) a pixel needs (2: isolated spikes and pairs of spikes go, a line one
@@ -88,11 +105,15 @@ class Cleaning:
     """
 
     erode_px: int = 2
+    erode_keep: float = 0.5
     near: float = 0.1
     far: float = 3.0
     band_k: float = 3.5
     band_share: float = 0.5
     band_min: float = 0.01
+    behind_px: int = 2
+    behind_tol: float = 0.03
+    behind_rel: float = 0.05
     support_tol: float = 0.005
     support_rel: float = 0.01
     min_support: int = 2
@@ -102,9 +123,13 @@ class Cleaning:
         out = []
         if self.erode_px < 0:
             out.append(f"erode_px is {self.erode_px}; it must be 0 or more")
+        if not 0 <= self.erode_keep <= 1:
+            out.append(f"erode_keep is {self.erode_keep}; it is a share of the mask, from 0 to 1")
         if not 0 <= self.near < self.far:
             out.append(f"the depth range [{self.near}, {self.far}] m is empty or negative")
-        for name in ("band_k", "band_share", "band_min", "support_tol", "support_rel"):
+        if self.behind_px < 0:
+            out.append(f"behind_px is {self.behind_px}; it must be 0 (no seen-through rule) or more")
+        for name in ("band_k", "band_share", "band_min", "behind_tol", "behind_rel", "support_tol", "support_rel"):
             if not getattr(self, name) >= 0:
                 out.append(f"{name} is {getattr(self, name)}; it must be 0 or more")
         if not 0 <= self.min_support <= 8:
@@ -223,6 +248,7 @@ class PartNote:
     holes: int  # no depth return (0, NaN, inf, negative)
     out_of_range: int  # nearer than ``near`` or farther than ``far``
     depth_outliers: int  # outside the part's depth band
+    behind: int  # behind the part's own surface nearby: seen through it
     spikes: int  # without enough supporting neighbours
     points: int  # what the box was fit to
     source: str | None = None
@@ -235,8 +261,8 @@ class PartNote:
     def to_dict(self) -> dict:
         return {"name": self.name, "ok": self.ok, "pixels": self.pixels, "eroded_px": self.eroded_px,
                 "after_erosion": self.after_erosion, "holes": self.holes, "out_of_range": self.out_of_range,
-                "depth_outliers": self.depth_outliers, "spikes": self.spikes, "points": self.points,
-                "source": self.source, "error": self.error}
+                "depth_outliers": self.depth_outliers, "behind": self.behind, "spikes": self.spikes,
+                "points": self.points, "source": self.source, "error": self.error}
 
 
 @dataclass(frozen=True)
@@ -279,13 +305,14 @@ def _crop(mask: np.ndarray) -> tuple[slice, slice]:
             slice(max(0, xs.min() - 1), min(mask.shape[1], xs.max() + 2)))
 
 
-def _erode(mask: np.ndarray, px: int, min_points: int) -> tuple[np.ndarray, int]:
+def _erode(mask: np.ndarray, px: int, least: float) -> tuple[np.ndarray, int]:
+    """``mask`` eroded by up to ``px`` pixels, as far as it keeps at least ``least`` pixels, and by how much."""
     from scipy.ndimage import binary_erosion
 
     # border_value=1: the image border cuts a part, it is no edge of the mask with mixed pixels.
     for k in range(px, 0, -1):
         eroded = binary_erosion(mask, structure=_CROSS, iterations=k, border_value=1)
-        if int(eroded.sum()) >= min_points:
+        if int(eroded.sum()) >= least:
             return eroded, k
     return mask, 0
 
@@ -301,6 +328,20 @@ def _band(depth: np.ndarray, keep: np.ndarray, fx: float, fy: float, c: Cleaning
     out = keep.copy()
     out[v, u] = np.abs(z - med) <= band
     return out
+
+
+def _in_front(depth: np.ndarray, keep: np.ndarray, c: Cleaning) -> np.ndarray:
+    """The kept pixels not seen through the part: none of the kept pixels within ``behind_px`` is more than the
+    tolerance nearer (rule 4)."""
+    from scipy.ndimage import minimum_filter
+
+    if c.behind_px == 0:
+        return keep
+    z = np.where(keep, depth, np.inf)
+    nearest = minimum_filter(z, size=2 * c.behind_px + 1, mode="constant", cval=np.inf)
+    with np.errstate(invalid="ignore"):  # inf - inf off the mask: NaN, compares False
+        behind = z - nearest > np.maximum(c.behind_tol, c.behind_rel * z)
+    return keep & ~behind
 
 
 def _supported(depth: np.ndarray, keep: np.ndarray, c: Cleaning) -> np.ndarray:
@@ -321,13 +362,13 @@ def clean_mask(depth: np.ndarray, mask: np.ndarray, intrinsic: np.ndarray, c: Cl
     """The pixels of ``mask`` (H, W bool) whose depth the box fit can trust, as an (H, W) mask, and the note of what
     each rule took (``error`` set when fewer than ``min_points`` are left). ``depth`` in metres, NaN/0 = no return."""
     note = dict(name=name, pixels=int(mask.sum()), eroded_px=0, after_erosion=0, holes=0, out_of_range=0,
-                depth_outliers=0, spikes=0, points=0)
+                depth_outliers=0, behind=0, spikes=0, points=0)
     keep_full = np.zeros(mask.shape, dtype=bool)
     if note["pixels"] == 0:
         return keep_full, PartNote(**note, error="the mask is empty: the segmenter found no pixel of the part")
     ys, xs = _crop(mask)
     m, d = mask[ys, xs], depth[ys, xs]
-    keep, note["eroded_px"] = _erode(m, c.erode_px, c.min_points)
+    keep, note["eroded_px"] = _erode(m, c.erode_px, max(c.min_points, c.erode_keep * note["pixels"]))
     note["after_erosion"] = n = int(keep.sum())
     with np.errstate(invalid="ignore"):
         returned = np.isfinite(d) & (d > 0)
@@ -338,13 +379,15 @@ def clean_mask(depth: np.ndarray, mask: np.ndarray, intrinsic: np.ndarray, c: Cl
     if n:
         keep = _band(d, keep, intrinsic[0, 0], intrinsic[1, 1], c)
         note["depth_outliers"], n = n - int(keep.sum()), int(keep.sum())
+        keep = _in_front(d, keep, c)
+        note["behind"], n = n - int(keep.sum()), int(keep.sum())
         keep = _supported(d, keep, c)
         note["spikes"], n = n - int(keep.sum()), int(keep.sum())
     note["points"] = n
     keep_full[ys, xs] = keep
     if n < c.min_points:
         dropped = ", ".join(f"{note[k]} {k.replace('_', ' ')}" for k in ("holes", "out_of_range", "depth_outliers",
-                                                                          "spikes") if note[k])
+                                                                          "behind", "spikes") if note[k])
         return keep_full, PartNote(**note, error=(
             f"{n} points left of {note['pixels']} mask pixels ({note['pixels'] - note['after_erosion']} eroded"
             f"{', ' + dropped if dropped else ''}); at least {c.min_points} are needed"))

@@ -187,6 +187,30 @@ def test_mask_bleed_flying_pixels_spikes_and_holes_do_not_move_the_part(camera):
     assert np.linalg.norm(raw.center - clean.center) > 0.05
 
 
+def test_what_is_seen_through_the_part_is_dropped():
+    # A net over the box's top face: 3x3 gaps, 6 px apart, through which the camera sees 5 cm deeper (inside the depth
+    # band of a 12 cm part, and each gap's pixels support each other: neither the band nor the spike rule takes them).
+    r = render()
+    depth = r.frame.depth.copy()
+    inner = binary_erosion(r.mask, np.ones((3, 3)), iterations=4)
+    gaps = np.zeros_like(r.mask)
+    for v, u in zip(*np.nonzero(inner & (np.arange(W)[None, :] % 6 == 0) & (np.arange(H)[:, None] % 6 == 0)),
+                    strict=True):
+        gaps[v - 1:v + 2, u - 1:u + 2] = True
+    gaps &= inner
+    depth[gaps] += 0.05
+    _, clean, _ = one_part(r)
+    result = scene_from_rgbd(with_depth(r, depth), {"red box": r.mask})
+    part, note = result.scene.parts[0], result.parts[0]
+    assert note.behind == int(gaps.sum()) and (note.depth_outliers, note.spikes) == (0, 0)
+    assert np.linalg.norm(part.center - clean.center) < 0.001 and abs(part.size[2] - clean.size[2]) < 0.002
+    off = scene_from_rgbd(with_depth(r, depth), {"red box": r.mask}, cleaning=Cleaning(behind_px=0))
+    assert off.parts[0].behind == 0 and off.scene.parts[0].size[2] > clean.size[2] + 0.03  # the gaps' floor counted
+    # The box seen from the front at 45 degrees: its top face slopes away from the camera, and none of it is behind.
+    _, _, note = one_part(render(front_camera))
+    assert note.behind == 0
+
+
 def test_a_thin_mask_is_eroded_less_and_the_note_says_so():
     r = render()
     v, u = np.nonzero(r.mask)
@@ -195,6 +219,25 @@ def test_a_thin_mask_is_eroded_less_and_the_note_says_so():
     strip[v0:v0 + 8, u0:u0 + 4] = True  # 32 px: 2 px of erosion would leave none, 1 px leaves 12 (< 20)
     _, part, note = one_part(r, strip)
     assert part is not None and (note.eroded_px, note.after_erosion, note.points) == (0, 32, 32)
+
+
+def test_erosion_leaves_at_least_erode_keep_of_a_thin_mask():
+    r = render()
+    outline = r.mask & ~binary_erosion(r.mask, iterations=3)  # the top face's rim, 3 px wide: a hoop's ring
+    _, ring, note = one_part(r, outline)
+    # 1 px of erosion leaves about a third of a 3 px rim and 2 px nothing: it is not eroded at all, and its box is the
+    # face's own (the full mask's, minus nothing) rather than a shrunk or fragmented one.
+    assert (note.eroded_px, note.after_erosion) == (0, note.pixels)
+    _, face, _ = one_part(r, cleaning=Cleaning(erode_px=0))
+    assert np.linalg.norm(ring.center - face.center) < 0.001
+    assert np.allclose(ring.size[:2], face.size[:2], atol=0.001)
+    wide = r.mask & ~binary_erosion(r.mask, iterations=6)  # 6 px wide: 1 px of erosion leaves 4/6, 2 px 2/6
+    _, _, note = one_part(r, wide)
+    assert note.eroded_px == 1 and note.after_erosion >= 0.5 * note.pixels
+    _, _, note = one_part(r, wide, cleaning=Cleaning(erode_keep=0.0))  # the older rule: min_points alone
+    assert note.eroded_px == 2
+    with pytest.raises(ConfigError, match="erode_keep is 1.5"):
+        scene_from_rgbd(r.frame, {"box": r.mask}, cleaning=Cleaning(erode_keep=1.5))
 
 
 def test_a_part_without_enough_points_is_reported_not_dropped():
