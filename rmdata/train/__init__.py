@@ -1,2 +1,3 @@
-"""Measuring and training policies on the dialogues: the evaluation harness (``eval``, ``report``); the SFT and GRPO
-recipes come here too."""
+"""Measuring and training policies on the dialogues: the evaluation harness (``eval``, ``report``), the SFT recipe
+(``sft``) with its recipe files (``recipe``, ``recipes/``) and the paper's per-turn loss averaging (``losses``); the
+GRPO recipe comes here too."""

@@ -1,0 +1,18 @@
+# DeepSpeed ZeRO-2 over the GPUs of one machine: optimizer state and gradients sharded (full fine-tuning of
+# the 7B on 8 x 80 GB, as the paper).
+# For fewer GPUs set num_processes; the recipe's global batch stays, the gradient accumulation grows.
+compute_environment: LOCAL_MACHINE
+distributed_type: DEEPSPEED
+deepspeed_config:
+  deepspeed_multinode_launcher: standard
+  offload_optimizer_device: none
+  offload_param_device: none
+  zero3_init_flag: false
+  zero_stage: 2
+mixed_precision: bf16
+num_machines: 1
+num_processes: 8
+machine_rank: 0
+rdzv_backend: static
+same_network: true
+use_cpu: false
