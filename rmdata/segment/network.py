@@ -26,9 +26,10 @@ The split ``encode`` / ``prune`` / ``forward_features`` lets a caller encode the
 only the query's encode and ``forward_features`` (its features and the query image, which the last step sees) per
 frame, and lets training cache a frozen backbone's features; ``prepare_supports`` / ``forward_prepared`` also keep the
 supports' half of the correlation across frames. With the frozen, pretrained lite0 a 256x256 frame against 5 cached
-supports takes ~40 ms on one CPU core (~15 ms of it the encoder, ~6 ms the stride-8 attention, ~2 ms the stride-2
-step). Everything trainable sits in ``Segm.head`` (``head_state_dict``: 0.3 MB for lite0, 1.5 MB for Swin-B, 3.8 MB
-for the ResNets).
+supports takes ~40 ms on one core of the machine it was first measured on (~15 ms of it the encoder, ~6 ms the
+stride-8 attention, ~2 ms the stride-2 step), and 62-73 ms on an AMD EPYC core with AVX2 only (~24 ms the encoder,
+~16 ms the stride-8 attention). Everything trainable sits in ``Segm.head`` (``head_state_dict``: 0.3 MB for lite0,
+1.5 MB for Swin-B, 3.8 MB for the ResNets).
 """
 
 from __future__ import annotations
@@ -127,13 +128,14 @@ def _rms(x: Tensor) -> Tensor:
     return (torch.linalg.vector_norm(x, dim=(-2, -1), keepdim=True) / math.sqrt(n)).clamp_min(1e-12)
 
 
-def _attend_inference(fq: Tensor, fs: Tensor, m: Tensor, rows: int = 256) -> Tensor:
-    """softmax(fq fs^T) m without autograd, by blocks of query rows: what keeps stride 8 at ~6 ms on one core.
+def _attend_inference(fq: Tensor, fs: Tensor, m: Tensor, rows: int = 64) -> Tensor:
+    """softmax(fq fs^T) m without autograd, by blocks of query rows (64: a block of exp()s, 1.3 MB at stride 8, stays
+    in a 1 MB L2 cache between its exp() and its product, better than 256 rows on an AMD EPYC core).
 
     At 256x256 with 5 supports the logits are 1024 x 5120 floats (21 MB); a fresh tensor that large costs page
-    faults on every call (blocks of 256 rows are reused by the allocator). The softmax is exp() in place and one
-    product with [m, 1], which gives its numerator and denominator together (no max pass, no division of the whole
-    block: ~1.3 ms less than torch.softmax at stride 8). That needs the logits bounded: |logit| <= max|fq| max|fs|,
+    faults on every call (blocks are reused by the allocator). The softmax is exp() in place, its numerator the
+    product with m and its denominator the row sums (no max pass, no division of the whole block: ~1.3 ms less than
+    torch.softmax at stride 8). That needs the logits bounded: |logit| <= max|fq| max|fs|,
     half the cheap bound ``spread``. Below 80 every exp() lies within e^+-40, normal floats without overflow. Above
     it, each row is shifted by its maximum and clamped at -80 first (e^-80 ~ 2e-35 is a normal float, and no weight
     that matters), because x86 handles the subnormal floats of exp() below ~-87 several times slower. An untrained
@@ -141,15 +143,20 @@ def _attend_inference(fq: Tensor, fs: Tensor, m: Tensor, rows: int = 256) -> Ten
     """
     spread = 2 * fq.norm(dim=-1).amax() * fs.norm(dim=-1).amax()
     safe = bool(spread < 80.0)
-    values = torch.cat([m, torch.ones_like(m)], dim=-1)
     fs_t = fs.transpose(-1, -2)
+    weights = m[..., 0]  # (B, 1, N Ts): one mask for all heads
     out = []
     for i in range(0, fq.shape[-2], rows):
         logits = fq[..., i : i + rows, :] @ fs_t
         if not safe:
             logits.sub_(logits.amax(dim=-1, keepdim=True)).clamp_(min=-80.0)
-        num_den = logits.exp_() @ values
-        out.append(num_den[..., 0] / num_den[..., 1])
+        e = logits.exp_()
+        b, h, r, t = e.shape
+        # Numerator and denominator as a matrix-vector product and a row sum: a product with the two columns
+        # [m, 1] takes a general matrix product's path, ~5 times slower for that shape (7.3 against 1.5 ms at
+        # stride 8 on an AMD EPYC core).
+        num = torch.stack([e[k].reshape(h * r, t) @ weights[k, 0] for k in range(b)]).reshape(b, h, r)
+        out.append(num / e.sum(dim=-1))
     return torch.cat(out, dim=-1)
 
 
