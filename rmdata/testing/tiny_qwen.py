@@ -165,3 +165,11 @@ def build_tiny_qwen25vl(folder: str | os.PathLike, *, seed: int = 0) -> Path:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return folder
+
+
+if __name__ == "__main__":  # python -m rmdata.testing.tiny_qwen FOLDER: the checkpoint sft_tiny_cpu.yaml points at
+    import sys
+
+    if len(sys.argv) != 2:
+        sys.exit("usage: python -m rmdata.testing.tiny_qwen FOLDER")
+    print(build_tiny_qwen25vl(sys.argv[1]))

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -236,7 +237,7 @@ def make_trainer(recipe: SftRecipe, dataset: Any, model: Any, processor: Any, *,
         max_length=recipe.max_length, save_strategy="steps", save_steps=recipe.save_steps,
         save_total_limit=recipe.save_total_limit, logging_steps=recipe.logging_steps, seed=recipe.seed,
         data_seed=recipe.seed, use_cpu=recipe.use_cpu, report_to=recipe.report_to, dataloader_num_workers=0,
-        remove_unused_columns=not masked, disable_tqdm=True,
+        remove_unused_columns=not masked, disable_tqdm=not sys.stderr.isatty(),  # a bar on a terminal, not in logs
     )
     trainer = _Trainer(model=model, args=args, train_dataset=dataset, processing_class=processor,
                        peft_config=lora_config(recipe))

@@ -1,5 +1,7 @@
 # SFT that runs on a CPU: a tiny Qwen2.5-VL-shaped checkpoint (rmdata.testing.tiny_qwen builds a random one offline)
-# for a few steps, to check a data folder and the pipeline end to end. Give the checkpoint with model=DIR.
+# for a few steps, to check a data folder and the pipeline end to end:
+#   python -m rmdata.testing.tiny_qwen runs/tiny_qwen25vl && rmdata train sft --recipe sft_tiny_cpu
+# (or another small local checkpoint: model=DIR).
 kind: sft
 model: runs/tiny_qwen25vl
 data: datasets/rm65
