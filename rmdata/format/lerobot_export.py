@@ -47,10 +47,9 @@ are kept as hard links. The next export (under an flock on ``<out>``, so that tw
 So after a kill at any moment ``<out>`` loads with the episodes of every batch committed before it, and a rerun
 completes the export with no episode twice; a kill loses at most the batch being written (by default the episodes of
 the last ``batch_seconds``, 30 s). A commit costs a reopened writer (~0.2 s) and one data, video and episodes-metadata
-file. Episode files are read, checked and decoded one episode
-ahead in a thread (``_prefetched``), while LeRobot encodes the one before; a file that fails to load or check is found
-before any of its frames is written: the batch's earlier episodes are committed, then the error raised. An error inside
-LeRobot drops the batch.
+file. Episode files are read, checked and decoded one episode ahead in a thread (``_prefetched``), while LeRobot
+encodes the one before; a file that fails to load or check is found before any of its frames is written: the batch's
+earlier episodes are committed, then the error raised. An error inside LeRobot drops the batch.
 
 ``RMDATA_TEST_LEROBOT_PAUSE`` is a test-only hook: ``<point>[:<n>]``, point ``frame`` (after the first frame of a
 batch's second or later episode), ``commit`` (all files but info.json and stats.json published) or ``side``

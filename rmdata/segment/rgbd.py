@@ -13,7 +13,7 @@ pixels a real camera gets wrong and a simulator does not (``Cleaning``, defaults
    take up to 1.4 px off a diagonal edge). A thin mask is eroded less (down to none), and the note says by how
    much: erosion leaves at least ``erode_keep`` of the mask's pixels and ``min_points`` points. A thin part is all
    edge (a hoop's ring or a goal net's wires, 2-3 px wide at 256 px): eroded by 2 px, what is left is a few
-   fragments whose box is not the part's (measured on the simulators' held-out scenes, true masks against the
+   fragments whose box is not the part's (measured on held-out validation scenes, seeds 20000+, true masks against the
    meshes' exact boxes: centre 1.4 -> 0.9 cm, longitudinal axis 6.4 -> 3.6 degrees, and no part left without a
    row). The image border is not a mask edge.
 2. **Holes and range**: depth 0, NaN, inf or negative is no return; a depth nearer than ``near`` or farther than
@@ -345,7 +345,7 @@ def _in_front(depth: np.ndarray, keep: np.ndarray, c: Cleaning) -> np.ndarray:
 
 
 def _supported(depth: np.ndarray, keep: np.ndarray, c: Cleaning) -> np.ndarray:
-    """The kept pixels with at least ``min_support`` neighbours (kept) at a depth close to theirs (rule 4)."""
+    """The kept pixels with at least ``min_support`` neighbours (kept) at a depth close to theirs (rule 5)."""
     z = np.pad(np.where(keep, depth, np.nan), 1, constant_values=np.nan)
     h, w = keep.shape
     centre = z[1:-1, 1:-1]

@@ -37,6 +37,7 @@ from typing import Any
 from rmdata.errors import ConfigError
 from rmdata.format.durable import write_text_atomic
 from rmdata.format.export import ExportSelection
+from rmdata.format.export_check import export_kind
 from rmdata.format.sft_export import MANIFEST, SftExportConfig, export_sft
 from rmdata.train.losses import turn_mean
 from rmdata.train.recipe import apply_overrides, build, read_recipe
@@ -160,9 +161,8 @@ def prepare_data(recipe: SftRecipe, resume: bool) -> Path:
     """The TRL export to train on (its ``dataset`` folder's parent): ``data`` itself when it is one, else an export
     of the episode folder into ``<output_dir>/data`` (kept as it is when resuming)."""
     data = Path(recipe.data)
-    manifest = data / MANIFEST
-    if manifest.is_file():
-        info = json.loads(manifest.read_text(encoding="utf-8"))
+    if export_kind(data) == "sft":  # export_kind has read the manifest as JSON already
+        info = json.loads((data / MANIFEST).read_text(encoding="utf-8"))
         if info.get("target") != "trl" or info.get("samples") != "dialogue":
             raise ConfigError(f"{data} is a {info.get('target')} export of {info.get('samples')} samples; SFT here "
                               "trains a TRL export of dialogue samples (rmdata export DIR --to trl)")
@@ -190,10 +190,12 @@ def load_model(recipe: SftRecipe, bf16: bool) -> tuple[Any, Any]:
     import torch
     from transformers import AutoModelForImageTextToText, AutoProcessor
 
+    # A checkpoint folder is data: its Python files are never run (trust_remote_code=False), as for the hf teacher.
+    kw = dict(local_files_only=True, trust_remote_code=False)
     try:
-        processor = AutoProcessor.from_pretrained(recipe.model, local_files_only=True)
+        processor = AutoProcessor.from_pretrained(recipe.model, **kw)
         model = AutoModelForImageTextToText.from_pretrained(
-            recipe.model, local_files_only=True, dtype=torch.bfloat16 if bf16 else torch.float32)
+            recipe.model, dtype=torch.bfloat16 if bf16 else torch.float32, **kw)
     except OSError as e:
         raise ConfigError(f"cannot load the model {recipe.model!r} from local files ({e}); nothing is downloaded: "
                           "point model= at a checkpoint folder") from None
