@@ -56,6 +56,10 @@ batch's second or later episode), ``commit`` (all files but info.json and stats.
 (committed, side file not written): the export prints ``paused at <point>`` and sleeps there, in the first batch that
 starts at LeRobot episode ``n`` (default 1) or later, so that a test can SIGKILL it at that point.
 
+LeRobot's streaming encoder drops frames, with a warning, when it falls behind by a full queue (it was made for live
+cameras); the export gives it an unbounded queue (``ENCODER_QUEUE``) and fails the batch should a drop still be
+reported, so that no video is ever shorter than its data.
+
 LeRobot's default encoder (SVT-AV1) kills the process (SIGFPE) on frames narrower than 25 pixels and fails below 4
 pixels high: video mode refuses images under ``MIN_VIDEO_SIZE`` with a ConfigError (images mode has no limit).
 """
@@ -107,6 +111,10 @@ STAGING = ".rmdata_staging"
 JOURNAL, BEFORE = "journal.json", "before"
 TEST_PAUSE_ENV = "RMDATA_TEST_LEROBOT_PAUSE"
 VIDEO_BACKEND = "pyav"  # torchcodec's wheel needs system FFmpeg libraries; pyav ships its own
+# LeRobot's streaming encoder drops a frame (a warning, nothing more) when its queue stays full for 0.1 s: made for
+# live cameras, where a late frame is worthless. An export must keep every frame, and it holds the episode decoded
+# in memory anyway, so the queue is unbounded (0) and a drop, should LeRobot still report one, fails the batch.
+ENCODER_QUEUE = 0
 PREFETCH = 2  # queued items (decoded episodes, end-of-file marks) the reader thread may hold ahead of the writer
 
 
@@ -283,13 +291,15 @@ def _open_staging(cfg: LeRobotExportConfig, out: Path, features: dict[str, dict]
     video = cfg.image_mode == "video"
     if index == 0:
         return LeRobotDataset.create(cfg.repo_id, cfg.fps, features, root=staging, use_videos=video,
-                                     video_backend=VIDEO_BACKEND, streaming_encoding=video)
+                                     video_backend=VIDEO_BACKEND, streaming_encoding=video,
+                                     encoder_queue_maxsize=ENCODER_QUEUE)
     last = max(out.glob(f"{EPISODES_DIR}/*/*.parquet"), key=_index_key)
     for src in (out / INFO, out / STATS, out / TASKS, last):
         dst = staging / src.relative_to(out)
         dst.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(src, dst)
-    ds = LeRobotDataset.resume(cfg.repo_id, root=staging, video_backend=VIDEO_BACKEND, streaming_encoding=video)
+    ds = LeRobotDataset.resume(cfg.repo_id, root=staging, video_backend=VIDEO_BACKEND, streaming_encoding=video,
+                               encoder_queue_maxsize=ENCODER_QUEUE)
     if ds.meta.total_episodes != index or int(ds.meta.episodes[-1]["episode_index"]) != index - 1:
         ds.finalize()
         raise ConfigError(f"{out}: its last episodes file ({last.relative_to(out)}) does not end with episode "
@@ -319,6 +329,10 @@ class _Batch:
                 if i == 0 and self.sources:  # in the middle of the batch: an episode of it is saved already
                     _pause("frame", self.first)
             self.ds.save_episode()
+        dropped = _dropped_frames(self.ds)
+        if dropped:
+            raise RmdataError(f"{src.path.name}: LeRobot's video encoder dropped frames ({dropped}); the batch is "
+                              "not committed")
         self.sources.append(src)
 
     def full(self) -> bool:
@@ -338,6 +352,14 @@ class _Batch:
             self.ds.finalize()
         # Drop it here rather than leave it to the next run's recovery.
         shutil.rmtree(self.out / STAGING, ignore_errors=True)
+
+
+def _dropped_frames(ds: LeRobotDataset) -> dict[str, int]:
+    """Frames LeRobot's streaming encoder dropped in the episode just saved, per camera (its count is private,
+    kept until the next episode starts; absent in other LeRobot versions or without streaming)."""
+    encoder = getattr(getattr(ds, "writer", None), "_streaming_encoder", None)
+    counts = getattr(encoder, "_dropped_frames", None) or {}
+    return {key: n for key, n in counts.items() if n}
 
 
 def _publish(out: Path, sources: Sequence[SourceEpisode], first: int, lines: list[dict[str, Any]]) -> None:

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rmdata.errors import ConfigError
+from rmdata.errors import ConfigError, RmdataError
 from rmdata.format import store
 from rmdata.format.export import ExportSelection, file_id
 from rmdata.format.lerobot_export import TEST_PAUSE_ENV, LeRobotExportConfig, export_lerobot
@@ -181,6 +181,46 @@ def test_incremental_export_adds_only_new_episodes(lerobot, tmp_path):
 
 def test_one_batch_by_default(lerobot, images_export):
     assert data_files(images_export[1]) == 1
+
+
+@pytest.fixture
+def slow_encoder(monkeypatch):
+    """LeRobot's streaming encoder taking 0.12 s per frame: longer than the 0.1 s its feeder waits on a full queue."""
+    from lerobot.datasets import video_utils
+
+    init = video_utils._CameraEncoderThread.__init__
+
+    def slow_init(self, *args, **kwargs):
+        init(self, *args, **kwargs)
+        get = self.frame_queue.get
+
+        def slow_get(*a, **kw):
+            item = get(*a, **kw)
+            time.sleep(0.12)
+            return item
+
+        self.frame_queue.get = slow_get
+
+    monkeypatch.setattr(video_utils._CameraEncoderThread, "__init__", slow_init)
+
+
+def test_a_slow_encoder_loses_no_frame(lerobot, tmp_path, slow_encoder):
+    write_source(tmp_path / "src", 1, 3, size=VIDEO_SIZE)
+    assert export(tmp_path / "src", tmp_path / "out", "video").items == 9
+    check_dataset(lerobot, tmp_path / "out", tmp_path / "src", video=True)
+
+
+def test_a_frame_dropped_by_the_encoder_fails_the_batch(tmp_path, slow_encoder, monkeypatch):
+    """With LeRobot's own bounded queue, shrunk to one frame, the slow encoder drops frames: the export refuses to
+    commit a video shorter than its data."""
+    from rmdata.format import lerobot_export
+
+    monkeypatch.setattr(lerobot_export, "ENCODER_QUEUE", 1)
+    write_source(tmp_path / "src", 1, 3, size=VIDEO_SIZE)
+    with pytest.raises(RmdataError, match="dropped frames"):
+        export(tmp_path / "src", tmp_path / "out", "video")
+    assert not list((tmp_path / "out").glob("meta/info.json"))  # nothing committed
+    assert not (tmp_path / "out" / ".rmdata_staging").exists()
 
 
 # ------------------------------------------------------------------------------------------------ kills
