@@ -37,7 +37,7 @@ def _collect(args: argparse.Namespace) -> int:
                         scene_source=args.scene_source, image_size=args.image_size, image_format=args.image_format,
                         view=args.view, variant=args.variant,
                         progress=not args.no_progress, workers=args.workers, live_view=args.live_view,
-                        representation=args.representation)
+                        representation=args.representation, end_on_parse_error=args.end_on_parse_error)
     summary = run_collect(cfg)
     print(format_summary(summary))
     return EXIT_OK
@@ -318,6 +318,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--max-rounds", type=int, default=d.max_rounds,
                    help="round budget per episode (default %(default)s)")
     c.add_argument("--keep-failed", action="store_true", help="keep failed episodes too, under OUT/failed/")
+    c.add_argument("--end-on-parse-error", action="store_true",
+                   help="an answer whose ACTION does not parse ends the episode as failed (default: the next round "
+                        "tells the teacher why)")
     c.add_argument("--teacher-noise", type=float, default=d.teacher_noise,
                    help="probability per round that the scripted teacher errs (too low, off in y, wrong axis)")
     c.add_argument("--scene-source", choices=("points", "mesh"), default=d.scene_source,

@@ -34,19 +34,46 @@ def _train_sft(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+GRPO_EPILOG = """\
+The recipe is a YAML file, or the name of one rmdata ships (rmdata train recipes); key=value overrides as for sft:
+
+  python -m rmdata.testing.tiny_qwen runs/tiny_qwen25vl && rmdata train grpo --recipe grpo_tiny_cpu
+  rmdata train grpo --recipe grpo_qwen2_5_vl_7b --model runs/sft/final --tasks stack_cube
+
+Each step plays seeds_per_step initial states per task, group_size rollouts of each, in the simulator (worker
+processes; the policy answers through a server on 127.0.0.1), then takes one optimisation step. The 7B recipe needs
+a GPU; grpo_tiny_cpu runs on a CPU (its reward is the verifiable format one: a random model never succeeds). The run
+writes OUTPUT_DIR/rollouts (every episode played), metrics.jsonl (one line per step), tensorboard/ (when
+tensorboard is installed), checkpoint-N/ (continue with --resume) and final/.
+"""
+
+
+def _train_grpo(args: argparse.Namespace) -> int:
+    from rmdata.train.grpo import load_grpo_recipe, run_grpo
+
+    overrides = list(args.overrides)
+    for key in ("model", "output_dir", "tasks"):
+        if getattr(args, key):
+            overrides.append(f"{key}={getattr(args, key)}")
+    recipe = load_grpo_recipe(args.recipe, overrides)
+    print(run_grpo(recipe, resume=args.resume).line())
+    return EXIT_OK
+
+
 def _train_recipes(args: argparse.Namespace) -> int:
     from rmdata.train.recipe import RECIPES_DIR, read_recipe, shipped_recipes
 
     for name in shipped_recipes():
         data = read_recipe(name)
-        print(f"{name:24s} {data.get('kind', '?'):5s} model {data.get('model')}  data {data.get('data')}")
+        where = f"data {data.get('data')}" if data.get("kind") == "sft" else f"tasks {data.get('tasks')}"
+        print(f"{name:24s} {data.get('kind', '?'):5s} model {data.get('model')}  {where}")
     print(f"(files in {RECIPES_DIR}; accelerate / DeepSpeed configs in {RECIPES_DIR / 'accelerate'})")
     return EXIT_OK
 
 
 def add_train_parsers(sub) -> None:
     """``train`` and its subcommands on the CLI's subparsers."""
-    tr = sub.add_parser("train", help="fine-tune a model on the dialogues: the paper's SFT recipe")
+    tr = sub.add_parser("train", help="fine-tune a model on the dialogues: the paper's SFT and GRPO recipes")
     trs = tr.add_subparsers(dest="train_command", metavar="WHAT", required=True)
     sft = trs.add_parser("sft", help="supervised fine-tuning on the folded dialogues (TRL SFTTrainer)",
                          epilog=SFT_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -57,6 +84,15 @@ def add_train_parsers(sub) -> None:
     sft.add_argument("--resume", action="store_true", help="continue from the last checkpoint in the output folder")
     sft.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="recipe settings to override")
     sft.set_defaults(func=_train_sft)
+    grpo = trs.add_parser("grpo", help="multi-turn GRPO with the simulator in the loop (the paper's second stage)",
+                          epilog=GRPO_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    grpo.add_argument("--recipe", required=True, help="a recipe YAML file, or a shipped recipe's name")
+    grpo.add_argument("--model", default="", help="the checkpoint to train (overrides the recipe's model)")
+    grpo.add_argument("--tasks", default="", help="comma-separated task names (overrides the recipe's tasks)")
+    grpo.add_argument("--output-dir", dest="output_dir", default="", help="where the run writes")
+    grpo.add_argument("--resume", action="store_true", help="continue from the last checkpoint in the output folder")
+    grpo.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="recipe settings to override")
+    grpo.set_defaults(func=_train_grpo)
     rec = trs.add_parser("recipes", help="list the recipes rmdata ships")
     rec.set_defaults(func=_train_recipes)
 

@@ -49,6 +49,7 @@ class CollectConfig:
     live_view: int | None = None  # terminal annotator: serve a live Foxglove view on 127.0.0.1:PORT (None = off)
     # how orientations appear in the prompts and ACTIONs: axis (the paper's) | euler (its Table-4 ablation)
     representation: str = "axis"
+    end_on_parse_error: bool = False  # an ACTION that does not parse ends the episode as failed (GRPO's rollouts)
 
 
 def check_writable(out: Path) -> None:

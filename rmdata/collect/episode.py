@@ -32,7 +32,8 @@ def _feedback(parse_error: str | None, outcome) -> str | None:
 
 def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed: int, max_rounds: int,
                 episode_id: str, image_format: str = "jpeg", main_part: str | None = None,
-                cpu_slot: CpuSlot | None = None, representation: Representation = AXIS) -> Episode:
+                cpu_slot: CpuSlot | None = None, representation: Representation = AXIS,
+                end_on_parse_error: bool = False) -> Episode:
     """Run one episode to success or ``max_rounds`` and return it (kept or not is the caller's choice).
 
     ``main_part`` names the part the task manipulates, for the annotator; a simulator whose state() carries
@@ -47,6 +48,8 @@ def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed:
     ``cpu_slot`` (parallel workers only): the slot is given up while the teacher is asked, and taken back after.
     ``representation``: how the prompts show orientations and how the answers' ACTIONs are read (the paper's axis
     representation, or its Euler ablation).
+    ``end_on_parse_error``: an answer whose ACTION does not parse ends the episode as failed (GRPO's rollouts: such a
+    trajectory gets reward 0) instead of a next round that tells the teacher why.
     """
     t_start = time.perf_counter()
     created = datetime.now(UTC).isoformat(timespec="seconds")
@@ -168,6 +171,9 @@ def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed:
             break
         if outcome is not None and outcome.success:
             success = True
+            break
+        if parse_error and end_on_parse_error:
+            failure = f"round {r + 1}: the ACTION did not parse ({parse_error})"
             break
         hint, feedback, state = next_hint, _feedback(parse_error, outcome), state_after
         r += 1

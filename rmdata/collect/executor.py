@@ -122,7 +122,8 @@ class InProcessExecutor:
             try:
                 ep = run_episode(self.sim, self.teacher, self.annotator, seed=seed, max_rounds=cfg.max_rounds,
                                  episode_id=episode_id, image_format=cfg.image_format, main_part=self.main_part,
-                                 cpu_slot=self.cpu_slot, representation=get_representation(cfg.representation))
+                                 cpu_slot=self.cpu_slot, representation=get_representation(cfg.representation),
+                                 end_on_parse_error=cfg.end_on_parse_error)
             except EpisodeDropped as e:  # the person's /skip (next seed, not counted) or /quit
                 return SeedResult(seed, dropped=e.command)
             res = SeedResult(seed, attempted=True, rounds=ep.meta.n_rounds, failure=ep.meta.failure,

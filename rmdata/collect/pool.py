@@ -258,10 +258,15 @@ class ProcessPoolExecutor:
     Every seed pulled is attempted once. ``wrap_sim`` is applied to each worker's simulator (instrumentation, fault
     injection in tests); it must be picklable: a module-level function or an instance of a module-level class.
     ``run`` raises the start-up error when no worker could start.
+
+    ``persistent``: the workers outlive a ``run`` that ends normally, warm for the next one (GRPO's rollouts: one
+    run per optimisation step, into the same folder, without a simulator start-up each time); ``close`` ends them.
+    A run cut short (an exception, Ctrl-C) still closes the pool.
     """
 
-    def __init__(self, cfg: CollectConfig, *, wrap_sim: Callable | None = None):
+    def __init__(self, cfg: CollectConfig, *, wrap_sim: Callable | None = None, persistent: bool = False):
         self.n_workers = max(1, min(cfg.workers, cfg.episodes))  # never more workers than seeds
+        self.persistent = persistent
         self.pool = _Pool(replace(cfg, workers=self.n_workers), wrap_sim)
         self.errors: list[str] = []  # what no seed's result says: deaths between episodes, seeds left over
         self.restarts = 0
@@ -283,9 +288,11 @@ class ProcessPoolExecutor:
         t0 = time.perf_counter()
         t_ready = t_last = None
         exhausted = False
+        ended = False
         try:
-            for _ in range(self.n_workers):
-                pool.start()
+            if not pool.alive():  # a persistent pool's warm workers carry over from the last run
+                for _ in range(self.n_workers):
+                    pool.start()
             while True:
                 live = pool.alive()
                 busy = [w for w in live if w.seed is not None]
@@ -335,10 +342,12 @@ class ProcessPoolExecutor:
             if left:
                 self.errors.append(f"seeds {left} not attempted: no worker left")
                 self._pending_stop = bool(pool.alive())
+            ended = True
         finally:
             if t_ready is not None:
                 self.collect_seconds = (t_last or t_ready) - t_ready
-            self.close()
+            if not (self.persistent and ended and not self._pending_stop):
+                self.close()
         if not pool.ever_ready and pool.start_errors:
             raise pool.start_errors[0]  # nothing ran: as in the serial run, the configuration error is the result
 
@@ -379,5 +388,6 @@ class ProcessPoolExecutor:
     def __enter__(self) -> ProcessPoolExecutor:
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, *_) -> None:
+        if not self.persistent or exc_type is not None:
+            self.close()
