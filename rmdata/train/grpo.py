@@ -57,10 +57,11 @@ from rmdata.sim.tasks import get_task
 from rmdata.train.grpo_loss import group_advantages, grpo_loss
 from rmdata.train.recipe import apply_overrides, build, read_recipe
 from rmdata.train.rollouts import REWARDS, Rollout, RolloutPlan, Rollouts, ended_by_parse_error, reward
-from rmdata.train.sft import LORA_DEFAULTS, load_model, lora_config
+from rmdata.train.sft import LORA_DEFAULTS, load_model, lora_config, use_bf16
 from rmdata.version import __version__
 
 METRICS, STATE, FINAL_DIR = "metrics.jsonl", "rmdata_grpo_state.json", "final"
+TEST_PAUSE_ENV = "RMDATA_TEST_GRPO_PAUSE"  # test-only: "<step>" waits after that step's rollouts, to be killed there
 CHECKPOINT = re.compile(r"checkpoint-(\d+)$")
 SCHEDULERS = ("cosine", "constant", "linear")
 
@@ -296,14 +297,6 @@ class GrpoResult:
                 f"model in {self.final}")
 
 
-def _bf16(recipe: GrpoRecipe) -> bool:
-    import torch
-
-    if recipe.bf16 == "auto":
-        return (not recipe.use_cpu) and torch.cuda.is_available() and torch.cuda.is_bf16_supported()
-    return bool(recipe.bf16)
-
-
 def _load_policy(recipe: GrpoRecipe, start: Path | None, bf16: bool) -> tuple[Any, Any]:
     import torch
 
@@ -366,7 +359,8 @@ def update(model: Any, processor: Any, groups: Sequence[Sequence[Rollout]], rewa
             kl_sum += float((torch.exp(diff) - diff - 1).mean())
             kl_n += 1
     return {"loss": loss_sum / counted, "kl": kl_sum / kl_n if kl_n else 0.0, "groups": adv.groups,
-            "flat_groups": adv.flat, "trained_rollouts": trained}
+            "flat_groups": adv.flat, "trained_rollouts": trained, "rewards": list(rewards),
+            "advantages": list(adv.values)}
 
 
 def step_metrics(step: int, groups: Sequence[Sequence[Rollout]], rewards: Sequence[float]) -> dict[str, Any]:
@@ -398,7 +392,7 @@ def run_grpo(recipe: GrpoRecipe, *, resume: bool = False, log=print) -> GrpoResu
     out.mkdir(parents=True, exist_ok=True)
     start_step, start = (found[-1][0], found[-1][1]) if resume else (0, None)
     torch.manual_seed(recipe.torch_seed + start_step)
-    bf16 = _bf16(recipe)
+    bf16 = use_bf16(recipe)
     model, processor = _load_policy(recipe, start, bf16)
     ref = None  # with LoRA the initial policy is the base model with the adapters off
     if recipe.beta and recipe.lora is None:
@@ -431,6 +425,10 @@ def run_grpo(recipe: GrpoRecipe, *, resume: bool = False, log=print) -> GrpoResu
             t = time.perf_counter()
             groups = rollouts.play(step)
             t_roll = time.perf_counter() - t
+            if os.environ.get(TEST_PAUSE_ENV) == str(step + 1):
+                print(f"paused at step {step + 1}", flush=True)
+                while True:
+                    time.sleep(60)
             rewards = [reward(r.episode, recipe.reward) for g in groups for r in g]
             t = time.perf_counter()
             with server.generating:  # no request sees half-updated weights

@@ -125,7 +125,13 @@ class Rollouts:
         def run(key: tuple[str, int]) -> None:
             cfg = self.configs[key]
             try:
-                cfg.seed = seeds.start  # the collector plans seed .. seed + episodes - 1, minus those on disk
+                held = {s for (task, s) in store.existing_seeds(cfg.out) if task == key[0]}
+                missing = [s for s in seeds if s not in held]
+                if not missing:
+                    return
+                # The collector runs the first ``episodes`` seeds from ``seed`` up that the folder lacks: exactly
+                # the step's missing ones (a step killed half-way), never a seed of the next step.
+                cfg.seed, cfg.episodes = seeds.start, len(missing)
                 summary = run_collect(cfg, executor=self.pools[key])
                 # A failed rollout is a rollout (reward 0); a lost one (the episode raised, a worker died) is not.
                 failures = {f"seed {s}: " for s in summary.lost_seeds}

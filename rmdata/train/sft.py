@@ -177,7 +177,8 @@ def prepare_data(recipe: SftRecipe, resume: bool) -> Path:
     return out
 
 
-def _bf16(recipe: SftRecipe) -> bool:
+def use_bf16(recipe: Any) -> bool:
+    """``recipe.bf16`` resolved: "auto" is on where the device supports bf16 (never with ``use_cpu``)."""
     import torch
 
     if recipe.bf16 == "auto":
@@ -267,7 +268,7 @@ def run_sft(recipe: SftRecipe, *, resume: bool = False) -> SftResult:
     export = prepare_data(recipe, resume)
     dataset = load_from_disk(str(export / "dataset"))
     masked = recipe.mask_mistakes and "rmdata_loss" in dataset.column_names
-    bf16 = _bf16(recipe)
+    bf16 = use_bf16(recipe)
     model, processor = load_model(recipe, bf16)
     trainer = make_trainer(recipe, dataset, model, processor, bf16=bf16, grad_acc=grad_acc, masked=masked)
     trainer.train(resume_from_checkpoint=checkpoint)
