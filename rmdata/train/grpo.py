@@ -124,8 +124,8 @@ class GrpoRecipe:
             out.append(f"reward is {self.reward!r}; it is one of {', '.join(REWARDS)}")
         if self.lr_scheduler not in SCHEDULERS:
             out.append(f"lr_scheduler is {self.lr_scheduler!r}; it is one of {', '.join(SCHEDULERS)}")
-        if not self.learning_rate > 0 or self.beta < 0 or not 0 < self.clip < 1:
-            out.append("need learning_rate > 0, beta >= 0 and 0 < clip < 1")
+        if self.learning_rate < 0 or self.beta < 0 or not 0 < self.clip < 1:  # lr 0: a control run, no learning
+            out.append("need learning_rate >= 0, beta >= 0 and 0 < clip < 1")
         if not self.task_list():
             out.append("tasks is empty")
         for t in self.task_list():

@@ -136,6 +136,14 @@ def test_the_update_is_the_papers_objective_over_the_assistant_tokens(loaded):
         torch.testing.assert_close(g, p.grad, atol=1e-6, rtol=1e-4)
     logp, mask = token_logprobs(model, render(processor, eps[0]))
     assert (logp[~mask] == 0).all() and (logp[mask] < 0).all()
+    before = [p.detach().clone() for p in params]
+    for g, p in zip(got, params, strict=True):
+        p.grad = g
+    torch.optim.AdamW(params, lr=1e-3).step()
+    assert any(not torch.equal(b, p) for b, p in zip(before, params, strict=True))
+    with torch.no_grad():  # the module-scoped model back as it was, for the other tests
+        for b, p in zip(before, params, strict=True):
+            p.copy_(b)
 
 
 def test_rewards():
@@ -243,3 +251,6 @@ def test_grpo_in_maniskill_runs_is_killed_and_resumes(tiny, tmp_path):
     # A random policy's groups are sometimes all flat (every rollout the same reward): then no gradient at all.
     assert changed == any(a != 0 for r in rows for a in r["advantages"]), (changed, rows)
     assert (out / "checkpoint-2").is_dir()
+    from rmdata.collect.teachers.hf import inspect_checkpoint
+
+    inspect_checkpoint(out / "final")  # what `rmdata eval --policy hf --policy-model OUT/final` loads
