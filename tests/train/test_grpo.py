@@ -254,3 +254,19 @@ def test_grpo_in_maniskill_runs_is_killed_and_resumes(tiny, tmp_path):
     from rmdata.collect.teachers.hf import inspect_checkpoint
 
     inspect_checkpoint(out / "final")  # what `rmdata eval --policy hf --policy-model OUT/final` loads
+
+
+def test_lora_with_a_kl_to_the_base_policy(tiny):
+    """LoRA trains adapters on the language model only; the KL's reference is the same model with its adapters
+    off (0 at the start, where the adapters add nothing)."""
+    from rmdata.train.grpo import _load_policy
+
+    recipe = GrpoRecipe(model=str(tiny), group_size=2, beta=0.1, lora={"r": 4, "alpha": 8}, use_cpu=True, bf16=False)
+    model, processor = _load_policy(recipe, None, False)
+    eps = [_episode(2, "a"), _episode(2, "b")]
+    groups = [[Rollout("t", 0, k, eps[k], Path(".")) for k in range(2)]]
+    stats = update(model, processor, groups, [1.0, 0.0], recipe)
+    assert stats["kl"] == pytest.approx(0.0, abs=1e-6) and stats["trained_rollouts"] == 2
+    named = [(n, p) for n, p in model.named_parameters() if p.grad is not None and p.grad.abs().sum() > 0]
+    assert named and all("lora_" in n and "language_model" in n for n, _ in named)
+    assert not any(p.requires_grad for n, p in model.named_parameters() if "visual" in n)
