@@ -186,13 +186,27 @@ class Outcome:
 
 @dataclass(frozen=True)
 class Image:
-    """An encoded camera frame (JPEG or PNG bytes) with its size."""
+    """An encoded camera frame (JPEG or PNG bytes) with its size and, when the camera is known, its calibration:
+    ``intrinsic`` K (3x3, row-major, 9 numbers) and ``extrinsic`` world-to-camera [R | t] (3x4, row-major, 12 numbers,
+    OpenCV's convention: x right, y down, z forward), so that a pixel of world point X is K (R X + t). Episodes
+    written before they were recorded have None."""
 
     data: bytes
     format: str  # "jpeg" | "png"
     width: int
     height: int
     camera: str = "base_camera"
+    intrinsic: tuple[float, ...] | None = None
+    extrinsic: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        for name, n in (("intrinsic", 9), ("extrinsic", 12)):
+            v = getattr(self, name)
+            if v is not None:
+                v = tuple(float(x) for x in np.asarray(v, dtype=float).reshape(-1))
+                if len(v) != n:
+                    raise ValueError(f"Image.{name} needs {n} numbers, not {len(v)}")
+                object.__setattr__(self, name, v)
 
 
 @dataclass(frozen=True)

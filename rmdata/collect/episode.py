@@ -87,7 +87,8 @@ def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed:
         scene = sim.scene(obs)
         tm["scene"] = time.perf_counter() - t
         t = time.perf_counter()
-        image = encode_image(obs.rgb, image_format, camera=obs.camera)
+        image = encode_image(obs.rgb, image_format, camera=obs.camera, intrinsic=obs.intrinsic,
+                             extrinsic=obs.extrinsic)
         text = (representation.first_prompt(scene, instruction) if r == 0
                 else representation.round_prompt(scene, feedback, hint))
         if r == 0 and hint:  # a hint can only follow a round

@@ -226,7 +226,8 @@ def _run_rounds(sim: Simulator, episode: Episode, interactive: bool) -> _Pass:
     for r in episode.rounds:
         scene = sim.scene(obs)
         fmt = r.image.format if r.image is not None else "jpeg"
-        out.images.append(encode_image(obs.rgb, fmt, camera=obs.camera) if r.image is not None else None)
+        out.images.append(encode_image(obs.rgb, fmt, camera=obs.camera, intrinsic=obs.intrinsic,
+                                       extrinsic=obs.extrinsic) if r.image is not None else None)
         diff = compare_scenes(r.scene, scene)
         notes = []
         if r.scene.seen != scene.seen:

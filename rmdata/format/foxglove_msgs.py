@@ -238,8 +238,13 @@ _STR, _INT, _NUM, _OBJ = {"type": "string"}, {"type": "integer"}, {"type": "numb
 _OPT_STR, _OPT_OBJ = {"type": ["string", "null"]}, {"type": ["object", "null"]}
 _MSG_LIST = {"type": "array", "items": {"type": "object", "required": ["role", "text", "hint"],
                                         "properties": {"role": _STR, "text": _STR, "hint": _OPT_STR}}}
+# intrinsic (9 numbers, K row-major) and extrinsic (12, world-to-camera [R | t] row-major): optional, absent in files
+# written before they were recorded and for cameras of unknown calibration.
+_NUMS = {"type": "array", "items": _NUM}
 _IMAGE_DESC = {"type": ["object", "null"], "required": ["format", "width", "height", "camera"],
-               "properties": {"format": {"enum": ["jpeg", "png"]}, "width": _INT, "height": _INT, "camera": _STR}}
+               "properties": {"format": {"enum": ["jpeg", "png"]}, "width": _INT, "height": _INT, "camera": _STR,
+                              "intrinsic": {**_NUMS, "minItems": 9, "maxItems": 9},
+                              "extrinsic": {**_NUMS, "minItems": 12, "maxItems": 12}}}
 JSON_CHANNELS: dict[str, tuple[str, dict[str, Any]]] = {
     USER: ("UserTurn", {"round": _INT, "text": _STR, "hint": _OPT_STR, "feedback": _OPT_STR, "started": _NUM,
                         "image": _IMAGE_DESC}),
@@ -282,6 +287,9 @@ def round_json(r: Round) -> list[tuple[str, dict[str, Any]]]:
     img = r.image
     desc = None if img is None else {"format": img.format, "width": int(img.width), "height": int(img.height),
                                      "camera": img.camera}
+    if img is not None:
+        desc.update({k: list(v) for k, v in (("intrinsic", img.intrinsic), ("extrinsic", img.extrinsic))
+                     if v is not None})
     out: list[tuple[str, dict[str, Any]]] = [
         (USER, {"round": r.index, "text": r.user_text, "hint": r.hint, "feedback": r.feedback,
                 "started": float(r.started), "image": desc})]
@@ -434,7 +442,8 @@ def decode_images(scan: McapContent, users: dict[int, tuple[int, dict[str, Any]]
                             f"{desc['format']} from {desc['camera']!r}")
             continue
         bad.discard(i)
-        images[i] = Image(bytes(msg.data), msg.format, desc["width"], desc["height"], msg.frame_id)
+        images[i] = Image(bytes(msg.data), msg.format, desc["width"], desc["height"], msg.frame_id,
+                          desc.get("intrinsic"), desc.get("extrinsic"))
     problems.extend(f"round {i}: its image is missing from {IMAGE_TOPIC}" for i, (_, u) in users.items()
                     if u["image"] is not None and i not in images and i not in bad)
     return images

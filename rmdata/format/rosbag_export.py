@@ -190,14 +190,20 @@ def compressed_image(b: MessageBuilder, image: Image, hdr: Any) -> Any:
 
 
 def camera_info(b: MessageBuilder, image: Image, hdr: Any) -> Any:
-    """The camera's image size, uncalibrated.
+    """The camera's image size and, when the episode recorded it, its intrinsics.
 
-    An episode stores the encoded frame with its width, height and camera name, not the intrinsics K the simulator's
-    Observation had (nor the camera's pose). ROS's convention for an uncalibrated camera is D, K, R, P left zero
-    (and no distortion model), so that is what is written rather than made-up numbers.
+    A calibrated frame (``Image.intrinsic``, the simulator's K: an ideal pinhole) gets K, R = identity, P = [K | 0]
+    and "plumb_bob" with zero distortion. Episodes written before calibrations were recorded get ROS's convention
+    for an uncalibrated camera: D, K, R, P left zero and no distortion model, rather than made-up numbers. (The
+    camera's pose is not a CameraInfo field; the extrinsic stays in the episode file.)
     """
-    return b.new(CAMERA_INFO_T, header=hdr, height=int(image.height), width=int(image.width), distortion_model="",
-                 d=np.zeros(0), k=np.zeros(9), r=np.zeros(9), p=np.zeros(12))
+    if image.intrinsic is None:
+        return b.new(CAMERA_INFO_T, header=hdr, height=int(image.height), width=int(image.width),
+                     distortion_model="", d=np.zeros(0), k=np.zeros(9), r=np.zeros(9), p=np.zeros(12))
+    k = np.asarray(image.intrinsic, dtype=np.float64)
+    p = np.hstack([k.reshape(3, 3), np.zeros((3, 1))]).reshape(-1)
+    return b.new(CAMERA_INFO_T, header=hdr, height=int(image.height), width=int(image.width),
+                 distortion_model="plumb_bob", d=np.zeros(5), k=k, r=np.eye(3).reshape(-1), p=p)
 
 
 def _tf_poses(r: Round) -> list[tuple[str, GripperPose]]:

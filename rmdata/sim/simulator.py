@@ -83,7 +83,9 @@ def can_rewind(sim: object) -> bool:
     return callable(getattr(sim, "snapshot", None)) and callable(getattr(sim, "restore", None))
 
 
-def encode_image(rgb: np.ndarray, fmt: str = "jpeg", quality: int = 90, camera: str = "base_camera") -> Image:
+def encode_image(rgb: np.ndarray, fmt: str = "jpeg", quality: int = 90, camera: str = "base_camera",
+                 intrinsic: np.ndarray | None = None, extrinsic: np.ndarray | None = None) -> Image:
+    """The frame encoded as ``fmt``, with the camera's calibration when given (Observation.intrinsic/extrinsic)."""
     import cv2
 
     bgr = np.ascontiguousarray(rgb[..., ::-1])
@@ -95,7 +97,9 @@ def encode_image(rgb: np.ndarray, fmt: str = "jpeg", quality: int = 90, camera: 
         raise ValueError(f"unknown image format {fmt!r}")
     if not ok:
         raise RuntimeError("image encoding failed")
-    return Image(bytes(buf), fmt, int(rgb.shape[1]), int(rgb.shape[0]), camera)
+    return Image(bytes(buf), fmt, int(rgb.shape[1]), int(rgb.shape[0]), camera,
+                 None if intrinsic is None else tuple(np.asarray(intrinsic, float).reshape(-1)),
+                 None if extrinsic is None else tuple(np.asarray(extrinsic, float).reshape(-1)))
 
 
 def deproject(depth: np.ndarray, mask: np.ndarray, intrinsic: np.ndarray, extrinsic: np.ndarray) -> np.ndarray:

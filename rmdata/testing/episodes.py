@@ -27,9 +27,25 @@ from rmdata.records import (
 )
 
 
+def make_camera(width: int, height: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """(intrinsic K, world-to-camera extrinsic), row-major, of a camera 0.5 m from ``make_scene``'s parts, in front
+    of and above them, looking at them: a calibration under which the test parts project into the frame."""
+    eye, target = np.array([0.45, 0.05, 0.45]), np.array([0.02, 0.06, 0.04])
+    z = (target - eye) / np.linalg.norm(target - eye)  # OpenCV: z forward, x right, y down
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z])
+    t = -R @ eye
+    f = 1.1 * width
+    K = np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1.0]])
+    return tuple(K.reshape(-1)), tuple(np.hstack([R, t[:, None]]).reshape(-1))
+
+
 def make_image(fmt: str = "png", width: int = 8, height: int = 6, seed: int = 0, noise: bool = False,
-               camera: str = "base_camera") -> Image:
-    """A real encoded image (cv2): a flat colour from ``seed``, or random noise (large, incompressible files)."""
+               camera: str = "base_camera", calibrated: bool = True) -> Image:
+    """A real encoded image (cv2): a flat colour from ``seed``, or random noise (large, incompressible files);
+    ``calibrated``: with ``make_camera``'s calibration."""
     import cv2
 
     rng = np.random.default_rng(seed)
@@ -40,7 +56,7 @@ def make_image(fmt: str = "png", width: int = 8, height: int = 6, seed: int = 0,
         px[:] = rng.integers(0, 256, size=3, dtype=np.uint8)
     ok, buf = cv2.imencode(".png" if fmt == "png" else ".jpg", px)
     assert ok
-    return Image(buf.tobytes(), fmt, width, height, camera)
+    return Image(buf.tobytes(), fmt, width, height, camera, *(make_camera(width, height) if calibrated else ()))
 
 
 def make_scene(shift: float = 0.0) -> SceneInfo:

@@ -163,9 +163,13 @@ def test_images_are_the_stored_bytes_and_camera_info_their_size(exported, source
         infos = [m for _, m in bag.messages["/camera/camera_info"]]
         assert [(i.width, i.height, i.header.frame_id) for i in infos] == [(im.width, im.height, im.camera)
                                                                           for im in images]
-        for info in infos:  # no intrinsics are stored: an uncalibrated camera (all zero), nothing made up
+        for info, im in zip(infos, images, strict=True):  # the recorded K, or an uncalibrated camera (all zero)
             k = info.k if hasattr(info, "k") else info.K
-            assert k.shape == (9,) and not k.any()
+            p = info.p if hasattr(info, "p") else info.P
+            if im.intrinsic is None:
+                assert k.shape == (9,) and not k.any() and not p.any()
+            else:
+                assert k.tolist() == list(im.intrinsic) and p.reshape(3, 4)[:, :3].reshape(-1).tolist() == k.tolist()
     assert {m.format for bag in bags.values() for _, m in bag.messages["/camera/image/compressed"]} == {"png", "jpeg"}
 
 

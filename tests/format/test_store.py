@@ -441,3 +441,19 @@ def test_sigkill_mid_run_leaves_only_whole_files(tmp_path: Path) -> None:
     assert len(list(iter_episodes(tmp_path))) == len(finished)
     report = validate_path(tmp_path)
     assert report.ok and report.valid == len(finished) and len(report.ignored_partials) == len(partials)
+
+
+def test_camera_calibration_round_trips_and_is_optional(tmp_path: Path) -> None:
+    from rmdata.testing.episodes import make_image
+
+    ep = make_test_episode(2, image_size=(32, 24))
+    back = load_episode(write_episode(tmp_path / "a", ep))
+    for r, b in zip(ep.rounds, back.rounds, strict=True):
+        assert r.image.intrinsic is not None and len(r.image.extrinsic) == 12
+        assert (b.image.intrinsic, b.image.extrinsic) == (r.image.intrinsic, r.image.extrinsic)
+    # A frame without calibration (files written before it was recorded read the same way): None, no problem.
+    bare = replace(ep, rounds=tuple(replace(r, image=make_image("png", 32, 24, calibrated=False)) for r in ep.rounds))
+    again = load_episode(write_episode(tmp_path / "b", bare))
+    assert all(r.image.intrinsic is None and r.image.extrinsic is None for r in again.rounds)
+    with pytest.raises(ValueError, match="9 numbers"):
+        replace(ep.rounds[0].image, intrinsic=(1.0, 2.0))
