@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 from rmdata.cli_help import AUDIT_HELP, EVAL_HELP, EXPORT_HELP
 from rmdata.cli_segment import add_scene_parser, add_segment_parsers
 from rmdata.cli_train import add_train_parsers
+from rmdata.cli_view import add_view_parser
 from rmdata.errors import EXIT_FAIL, EXIT_OK, EXIT_USAGE, RmdataError
 from rmdata.version import __version__
 
@@ -394,6 +395,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_segment_parsers(sub)
     add_scene_parser(sub)
     add_train_parsers(sub)
+    add_view_parser(sub)
 
     v = sub.add_parser("validate", help="check episode files; exit 0 valid, 1 problems (listed), 2 unreadable/usage")
     v.add_argument("path", help="a dataset folder, one .mcap file, or an export (`rmdata export`'s OUT)")

@@ -31,7 +31,10 @@ apt_install() {
 if command -v apt-get >/dev/null 2>&1; then
   pkgs=()
   # EGL on llvmpipe (MuJoCo, MetaWorld) needs libegl-mesa0 + libgl1-mesa-dri beside libegl1; OSMesa is the fallback.
-  for p in libegl1 libgl1 libopengl0 libegl-mesa0 libgl1-mesa-dri libosmesa6 libvulkan1 vulkan-tools; do
+  # Debian's chromium and its driver: the viewer's end-to-end test drives them (no browser can be downloaded).
+  browser=""
+  case ",$EXTRAS," in *,dev,*) browser="chromium chromium-driver" ;; esac
+  for p in libegl1 libgl1 libopengl0 libegl-mesa0 libgl1-mesa-dri libosmesa6 libvulkan1 vulkan-tools $browser; do
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || pkgs+=("$p")
   done
   if need_mesa || [ ${#pkgs[@]} -gt 0 ]; then

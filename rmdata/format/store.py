@@ -381,6 +381,12 @@ def read_meta(path: Path | str) -> EpisodeMeta:
     Checks the magic bytes, the footer, the rmdata metadata and that ``/rmdata/episode`` was written; the full
     validation is ``load_episode``'s.
     """
+    return read_listing(path)[0]
+
+
+def read_listing(path: Path | str) -> tuple[EpisodeMeta, dict[str, int]]:
+    """``read_meta``'s metadata and the number of messages per topic (from the summary's statistics: the hints of
+    an episode are its ``/rmdata/hint`` messages), for listings that show more than the metadata."""
     path = Path(path)
     problems: list[str] = []
     try:
@@ -405,7 +411,10 @@ def read_meta(path: Path | str) -> EpisodeMeta:
         problems.append(f"no {EPISODE} message: the episode is incomplete")
     if problems or meta is None:
         raise _format_error(path, problems or ["unreadable"])
-    return meta
+    topics: dict[str, int] = {}
+    for cid, ch in (summary.channels.items() if summary else []):
+        topics[ch.topic] = topics.get(ch.topic, 0) + int(counts.get(cid, 0))
+    return meta, topics
 
 
 # ------------------------------------------------------------------------------------------------ directories
