@@ -170,6 +170,11 @@ def _info(args: argparse.Namespace) -> int:
         print(f"teacher    {name}: {n}")
     for problem in s["unreadable"]:
         print(f"unreadable {problem}")
+    if args.plot:
+        from rmdata.view.plots import plot_dataset
+
+        plot_dataset(path, args.plot)
+        print(f"plot       {args.plot}")
     return EXIT_FAIL if s["unreadable"] else EXIT_OK
 
 
@@ -448,6 +453,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     i = sub.add_parser("info", help="counts, success, rounds and tasks of a dataset folder")
     i.add_argument("path", help="a dataset folder")
+    i.add_argument("--plot", default=None, metavar="OUT.png",
+                   help="also draw success per task, rounds and hints per episode, and seconds per round by stage")
     i.set_defaults(func=_info)
 
     t = sub.add_parser("tasks", help="list the tasks")

@@ -25,6 +25,13 @@ def _view(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _foxglove_layout(args: argparse.Namespace) -> int:
+    from rmdata.view.foxglove_layout import layout_json
+
+    print(layout_json(), end="")
+    return EXIT_OK
+
+
 def add_view_parser(sub) -> None:
     v = sub.add_parser("view", help="browse episodes in a local web page (frames with the scene drawn on them)",
                        epilog=VIEW_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -32,6 +39,9 @@ def add_view_parser(sub) -> None:
     v.add_argument("--port", type=int, default=8000, help="the port on 127.0.0.1 (default 8000; 0 picks a free one)")
     v.add_argument("--open", action="store_true", help="open the page in the default browser")
     v.set_defaults(func=_view)
+    fl = sub.add_parser("foxglove-layout", help="print the Foxglove layout for rmdata's MCAP files (image, 3-D "
+                                                "scene, dialogue panels): rmdata foxglove-layout > layout.json")
+    fl.set_defaults(func=_foxglove_layout)
 
 
 __all__ = ["add_view_parser"]

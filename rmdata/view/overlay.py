@@ -1,11 +1,12 @@
 """A round's frame with its scene table drawn on it, through the camera calibration the episode recorded.
 
 Per part: its box (centre, size along its longitudinal / binormal / normal axes) as 12 projected edges and its three
-axes from the centre (longitudinal red, normal green, binormal blue; a fixed 6 cm, so that a thin part's axes stay
-visible), with its name. The gripper (white) and the round's goal pose, when its ACTION parsed (magenta): the TCP
-point, the longitudinal (pointing) axis and the binormal (finger-opening) axis. What lies behind the camera is not
-drawn. A frame without calibration (episodes written before it was recorded) is returned as it is, with a note.
-The output is upscaled (nearest pixel) to at least ``min_side`` so that lines stay legible on small frames.
+axes from the centre (longitudinal red, binormal green, normal blue, as in rmdata's Foxglove scene; a fixed 6 cm,
+so that a thin part's axes stay visible), with its name. The gripper (white) and the round's goal pose, when its
+ACTION parsed (magenta): the TCP point, the longitudinal (pointing) axis and the binormal (finger-opening) axis.
+What lies behind the camera is not drawn. A frame without calibration (episodes written before it was recorded) is
+returned as it is, with a note. The output is upscaled (nearest pixel) to at least ``min_side`` so that lines stay
+legible on small frames.
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ import numpy as np
 from rmdata.records import GoalPose, Image, SceneInfo
 
 AXIS_M = 0.06
-COLOURS_BGR = {"longitudinal": (60, 60, 230), "normal": (60, 200, 60), "binormal": (230, 120, 40)}
+# The axes' colours of rmdata's Foxglove scene (foxglove_msgs.AXIS_COLOURS), so that both views read alike.
+COLOURS_BGR = {"longitudinal": (40, 40, 230), "binormal": (50, 190, 40), "normal": (240, 90, 50)}
 BOX_BGR, GRIPPER_BGR, GOAL_BGR = (0, 220, 255), (255, 255, 255), (220, 60, 220)
 
 

@@ -44,8 +44,7 @@ function shown() {
 }
 
 function renderList() {
-  const rows = shown(), body = $("rows");
-  body.replaceChildren();
+  const rows = shown(), body = $("rows"), frag = document.createDocumentFragment();
   for (const r of rows) {
     const tr = document.createElement("tr");
     tr.className = r.error ? "error" : r.success ? "ok" : "fail";
@@ -61,8 +60,9 @@ function renderList() {
       if (c instanceof Node) td.appendChild(c); else text(td, c);
       tr.appendChild(td);
     });
-    body.appendChild(tr);
+    frag.appendChild(tr);
   }
+  body.replaceChildren(frag);  // one insertion: thousands of rows lay out once
   const ok = rows.filter((r) => !r.error);
   text($("counts"), `${rows.length} of ${list.total} shown · ${ok.filter((r) => r.success).length} successes · ` +
                     `${list.successes} successes in all · ${list.errors} unreadable`);
@@ -104,7 +104,7 @@ function renderRound() {
   if (r.image) {
     $("frame").hidden = false;
     $("frame").src = `/frame?f=${key}&r=${ep.round}`;
-    text($("frame-note"), r.image.calibrated ? "parts: box and axes (longitudinal red, normal green, binormal " +
+    text($("frame-note"), r.image.calibrated ? "parts: box and axes (longitudinal red, binormal green, normal " +
          "blue); gripper white; goal magenta" : "no camera calibration recorded: no overlay");
   } else {
     $("frame").hidden = true; $("frame").removeAttribute("src"); text($("frame-note"), "no image this round");
