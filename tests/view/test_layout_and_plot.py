@@ -4,7 +4,6 @@ folder."""
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 from mcap.reader import make_reader
 
