@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from rmdata.errors import EXIT_OK
+from rmdata.errors import EXIT_OK, ConfigError
 
 VIEW_EPILOG = """\
 Serves a page on 127.0.0.1 (never on other interfaces): the episode list with filters (task, success, teacher or
@@ -21,7 +21,12 @@ are served. Eval runs (rmdata eval's OUT) list every cell's episodes.
 def _view(args: argparse.Namespace) -> int:
     from rmdata.view.server import serve
 
-    serve(Path(args.path), port=args.port, open_browser=args.open)
+    if not 0 <= args.port <= 65535:
+        raise ConfigError(f"--port {args.port}: a port is between 0 and 65535")
+    try:
+        serve(Path(args.path), port=args.port, open_browser=args.open)
+    except OSError as e:  # the port is taken, or not ours to bind
+        raise ConfigError(f"cannot serve on 127.0.0.1:{args.port}: {e.strerror or e}; try another --port") from None
     return EXIT_OK
 
 

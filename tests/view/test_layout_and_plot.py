@@ -56,3 +56,28 @@ def test_info_plot_draws_the_folders_numbers(tmp_path, capsys):
     assert STAGES == TIMING_KEYS  # the stages drawn are the ones the collector times
     rounds = [r for e in eps if e.meta.task == "pick_cube" for r in e.rounds]
     assert s["stages"]["pick_cube"]["sim"] == sum(r.timings.get("sim", 0.0) for r in rounds) / len(rounds)
+
+
+def test_the_view_cli_serves_and_explains_its_errors(tmp_path, capsys):
+    import re
+    import signal
+    import subprocess
+    import sys
+
+    import httpx
+
+    store.write_episode(tmp_path / "d", make_test_episode(2))
+    proc = subprocess.Popen([sys.executable, "-m", "rmdata", "view", str(tmp_path / "d"), "--port", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        url = re.search(r"http://127\.0\.0\.1:\d+/", line).group(0)
+        assert "1 episode file(s)" in line
+        assert httpx.get(url + "api/episodes", timeout=30).json()["total"] == 1
+    finally:
+        proc.send_signal(signal.SIGINT)  # Ctrl-C: a clean stop
+        assert proc.wait(timeout=30) == 0
+    assert main(["view", str(tmp_path / "nothing")]) == 2
+    assert "is not a folder of episodes" in capsys.readouterr().err
+    assert main(["view", str(tmp_path / "d"), "--port", "70000"]) == 2
+    assert "between 0 and 65535" in capsys.readouterr().err
