@@ -38,7 +38,9 @@ def _collect(args: argparse.Namespace) -> int:
                         scene_source=args.scene_source, image_size=args.image_size, image_format=args.image_format,
                         view=args.view, variant=args.variant,
                         progress=not args.no_progress, workers=args.workers, live_view=args.live_view,
-                        representation=args.representation, end_on_parse_error=args.end_on_parse_error)
+                        representation=args.representation, end_on_parse_error=args.end_on_parse_error,
+                        executor=args.executor, ray_address=args.ray_address, ray_num_cpus=args.ray_cpus_per_actor,
+                        transfer=args.transfer)
     summary = run_collect(cfg)
     print(format_summary(summary))
     return EXIT_OK
@@ -324,6 +326,15 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--max-rounds", type=int, default=d.max_rounds,
                    help="round budget per episode (default %(default)s)")
     c.add_argument("--keep-failed", action="store_true", help="keep failed episodes too, under OUT/failed/")
+    c.add_argument("--executor", choices=("local", "ray"), default=d.executor,
+                   help="where the --workers run: local processes (default), or Ray actors on the cluster at "
+                        "--ray-address / $RAY_ADDRESS (without one, a local Ray instance for the run)")
+    c.add_argument("--ray-address", default=None, help="ray: the cluster to join (e.g. ray://head:10001 or auto)")
+    c.add_argument("--ray-cpus-per-actor", type=float, default=d.ray_num_cpus,
+                   help="ray: CPUs reserved per actor (default %(default)s: one simulator per core)")
+    c.add_argument("--transfer", action="store_true",
+                   help="ray: actors send each finished episode back and this machine writes it (no shared "
+                        "filesystem); default: actors write into OUT, which every node must see")
     c.add_argument("--end-on-parse-error", action="store_true",
                    help="an answer whose ACTION does not parse ends the episode as failed (default: the next round "
                         "tells the teacher why)")

@@ -15,6 +15,7 @@ from rmdata.collect.config import CollectConfig, check_writable, validate_config
 from rmdata.collect.cpu_slots import CpuSlot
 from rmdata.collect.executor import Executor, InProcessExecutor
 from rmdata.collect.pool import ParallelSummary, ProcessPoolExecutor
+from rmdata.collect.ray_pool import RayExecutor
 from rmdata.collect.summary import CollectSummary, progress_bar
 from rmdata.collect.teachers.base import Teacher
 from rmdata.errors import ConfigError
@@ -73,6 +74,10 @@ def run_collect(cfg: CollectConfig, *, sim: Simulator | None = None, teacher: Te
     out = Path(cfg.out)
     check_writable(out)
     entry = get_task(cfg.task)
+    if executor is None and cfg.executor == "ray":
+        if interactive:
+            raise ConfigError("the terminal annotator answers at this terminal: it cannot run on Ray actors")
+        executor = RayExecutor(cfg, address=cfg.ray_address, num_cpus=cfg.ray_num_cpus, transfer=cfg.transfer)
     if executor is None:
         if cfg.workers > 1 and sim is None:
             # Parallel episodes: one simulator per process (CPU simulators allow one env per process), the

@@ -50,6 +50,11 @@ class CollectConfig:
     # how orientations appear in the prompts and ACTIONs: axis (the paper's) | euler (its Table-4 ablation)
     representation: str = "axis"
     end_on_parse_error: bool = False  # an ACTION that does not parse ends the episode as failed (GRPO's rollouts)
+    # where the workers run: local (processes on this machine) | ray (Ray actors: a cluster, or a local Ray instance)
+    executor: str = "local"
+    ray_address: str | None = None  # ray: the cluster to join (default $RAY_ADDRESS, else a local instance)
+    ray_num_cpus: float = 1.0  # ray: CPUs Ray reserves per actor
+    transfer: bool = False  # ray: actors send finished episodes back to the driver (no shared filesystem)
 
 
 def check_writable(out: Path) -> None:
@@ -80,6 +85,12 @@ def validate_config(cfg: CollectConfig) -> None:
         raise ConfigError("--workers must be between 1 and 64")
     if not 32 <= cfg.image_size <= 2048:
         raise ConfigError("--image-size must be between 32 and 2048")
+    if cfg.executor not in ("local", "ray"):
+        raise ConfigError(f"--executor {cfg.executor}: it is local or ray")
+    if cfg.executor != "ray" and (cfg.transfer or cfg.ray_address):
+        raise ConfigError("--transfer and --ray-address are for --executor ray")
+    if not cfg.ray_num_cpus > 0:
+        raise ConfigError("--ray-cpus-per-actor must be positive")
     get_representation(cfg.representation)
     if cfg.representation != "axis" and cfg.teacher_noise:
         raise ConfigError("--teacher-noise makes the mistakes of the axis representation (read back from its "
