@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import os
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 TARGET = 0.9  # speed-up / N
@@ -33,6 +34,10 @@ def main() -> int:
     ap.add_argument("--latency", type=float, default=2.0, help="seconds the stub waits before every reply")
     ap.add_argument("--episodes-per-worker", type=int, default=2)
     ap.add_argument("--image-size", type=int, default=256)
+    ap.add_argument("--executor", choices=("local", "ray"), default="local",
+                    help="ray: the workers as Ray actors on a local Ray instance (started once, its cost apart)")
+    ap.add_argument("--ray-cpus-per-actor", type=float, default=None,
+                    help="ray: CPUs per actor (default: one, or the cores shared out when N exceeds them)")
     args = ap.parse_args()
 
     from rmdata.collect.collector import run_collect, run_parallel
@@ -43,6 +48,16 @@ def main() -> int:
         os.environ.pop(name, None)  # the workers inherit the environment; a proxy would route 127.0.0.1 away
     counts = [int(n) for n in args.workers.split(",")]
     rows = []
+    cores = os.cpu_count() or 1
+    ray_start = None
+    if args.executor == "ray":
+        import time
+
+        import ray
+
+        t = time.perf_counter()
+        ray.init(num_cpus=cores, include_dashboard=False, _node_ip_address="127.0.0.1", configure_logging=False)
+        ray_start = time.perf_counter() - t
     with tempfile.TemporaryDirectory(prefix="bench_concurrency_") as tmp:
         stub = launch(None, Path(tmp) / "stub", oracle=True, latency=args.latency, lifetime=3600)
         try:
@@ -57,7 +72,11 @@ def main() -> int:
                 cfg = CollectConfig(task=args.task, episodes=max(2, args.episodes_per_worker * n),
                                     out=Path(tmp) / f"w{n}", teacher="openai", teacher_url=stub.url,
                                     teacher_model="stub-model", image_size=args.image_size, progress=False, workers=n)
-                s = run_parallel(cfg) if n == 1 else run_collect(cfg)
+                if args.executor == "ray":
+                    share = args.ray_cpus_per_actor or min(1.0, cores / n)
+                    s = run_collect(replace(cfg, executor="ray", ray_num_cpus=share))
+                else:
+                    s = run_parallel(cfg) if n == 1 else run_collect(cfg)
                 if s.errors or s.kept != s.attempted:
                     print(f"  N={n}: kept {s.kept}/{s.attempted}; errors: {s.errors[:3]}")
                 rows.append((n, s))
@@ -66,6 +85,9 @@ def main() -> int:
 
     base = rows[0][1].attempted / rows[0][1].collect_seconds
     base_n = rows[0][0]
+    if ray_start is not None:
+        print(f"Ray: local instance started once in {ray_start:.1f} s (not in any row); each row's start-up is its "
+              "actors' (process and simulator)")
     print("window: from all workers ready to the last result (process and simulator start-up excluded, shown apart)")
     # Where a round's time goes, per worker: the teacher's wait (latency plus the stub's and the client's work) and
     # the rest (simulate, render, scene, prompt, write...), which is CPU work that N workers share the cores for,
@@ -87,8 +109,9 @@ def main() -> int:
         print(f"{n:>3} {s.attempted:>8} {per_ep:>9.1f} {s.startup_seconds:>10.1f} {s.collect_seconds:>9.1f} "
               f"{teacher:>12.2f} {other:>10.2f} {slot:>9.2f} {60 * rate:>7.1f} {ideal:>7.1f} "
               f"{speedup:>7.2f}x {ratio:>6.2f}")
-    print("CPU slots (one per core when workers > cores): " + ", ".join(f"N={n}: {s.cpu_slots or 'none'}"
-                                                                       for n, s in rows))
+    if args.executor == "local":
+        print("CPU slots (one per core when workers > cores): " + ", ".join(f"N={n}: {s.cpu_slots or 'none'}"
+                                                                           for n, s in rows))
     print(f"speed-up / N: worst {worst:.2f} (target >= {TARGET}): {'met' if worst >= TARGET else 'NOT met'}")
     return 0
 

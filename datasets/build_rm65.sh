@@ -27,9 +27,10 @@ print(summarize(sys.argv[1])['tasks'].get(sys.argv[2], {}).get('successes', 0))"
     if [ "$seed" -ge $((6000 + 100 * i + 100)) ]; then echo "too many failures for $task" >&2; exit 1; fi
   done
 done
-"$PY" -m rmdata card "$OUT.building" > "$OUT.building/README.md.tmp"
-mv "$OUT.building/README.md.tmp" "$OUT.building/README.md"
 "$PY" -m rmdata validate --strict "$OUT.building" >/dev/null
 rm -rf "$OUT"
 mv "$OUT.building" "$OUT"
+# The card after the move: it names the folder it describes in its loading example.
+"$PY" -m rmdata card "$OUT" > "$OUT/README.md.tmp"
+mv "$OUT/README.md.tmp" "$OUT/README.md"
 "$PY" -m rmdata info "$OUT"

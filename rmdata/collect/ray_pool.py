@@ -37,6 +37,7 @@ from rmdata.errors import ConfigError, RmdataError
 
 RETRIES = 1  # times a seed whose actor died is handed to another actor before it counts as lost
 POLL_S = 1.0
+READY_TIMEOUT_S = 600.0  # an actor builds its simulator in seconds; a cluster may need to scale up first
 
 
 class _Worker:
@@ -141,15 +142,27 @@ class RayExecutor:
                 ray.init(num_cpus=available_cores(), _node_ip_address="127.0.0.1", **kw)
             self.started_ray = True
         self.ray_start_seconds = time.perf_counter() - t
+        cpus = float(ray.cluster_resources().get("CPU", 0.0))
+        if self.started_ray and self.n_actors * self.num_cpus > cpus + 1e-9:
+            # Ray would leave the actors that do not fit pending forever.
+            raise ConfigError(f"{self.n_actors} actors x {self.num_cpus:g} CPU do not fit the local Ray instance's "
+                              f"{cpus:g} CPUs: use --ray-cpus-per-actor {cpus / self.n_actors:g} (actors waiting "
+                              "for a remote teacher need little CPU) or fewer --workers")
         remote = ray.remote(num_cpus=self.num_cpus, max_restarts=0)(_Worker)
         self.actors = [_Actor(remote.remote(self.cfg, self.transfer)) for _ in range(self.n_actors)]
         ready, failures = [], []
-        for a in self.actors:
+        pings = {a.handle.ready.remote(): a for a in self.actors}
+        done, pending = ray.wait(list(pings), num_returns=len(pings), timeout=READY_TIMEOUT_S)
+        for ref in done:
             try:
-                ray.get(a.handle.ready.remote())
-                ready.append(a)
+                ray.get(ref)
+                ready.append(pings[ref])
             except Exception as e:  # a start-up failure: the simulator, the teacher's options...
                 failures.append(_start_error(e))
+        for ref in pending:  # never scheduled (the cluster lacks the CPUs) or stuck starting
+            ray.kill(pings[ref].handle)
+            failures.append(RmdataError(f"an actor was not ready within {READY_TIMEOUT_S:g} s (the cluster has "
+                                        f"{cpus:g} CPUs for {self.n_actors} actors x {self.num_cpus:g})"))
         self.actors = ready
         if not ready:
             raise failures[0] if failures else RmdataError("no Ray actor started")
