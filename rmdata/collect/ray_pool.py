@@ -11,10 +11,12 @@ sends the finished file's bytes back, and the driver validates them (the store's
 ``cfg.out`` under an id of its own reservation (clusters without a shared filesystem).
 
 Where: ``address`` (or ``RAY_ADDRESS``) joins a running cluster; without one, a local instance is started on
-127.0.0.1 with ``available_cores()`` CPUs and no dashboard, and shut down at the end. ``num_cpus`` per actor is what
-Ray reserves for each (1 by default: one simulator per core, as CPU simulators need). Ctrl-C: the actors are killed
-(a killed actor's unfinished ``.partial`` is ignored by every reader, and every finished episode is on disk), then
-the KeyboardInterrupt goes on up.
+127.0.0.1 with ``available_cores()`` CPUs and no dashboard, and shut down at the end. On a one-machine instance with
+more actors than cores (fractional ``num_cpus``, for actors that mostly wait for a remote teacher) they share CPU
+slots as the process pool's workers do (``rmdata.collect.cpu_slots``), through a small semaphore actor. ``num_cpus``
+per actor is what Ray reserves for each (1 by default: one simulator per core, as CPU simulators need). Ctrl-C: the
+actors are killed (a killed actor's unfinished ``.partial`` is ignored by every reader, and every finished episode
+is on disk), then the KeyboardInterrupt goes on up.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from rmdata.collect.config import CollectConfig
-from rmdata.collect.cpu_slots import available_cores
+from rmdata.collect.cpu_slots import CpuSlot, available_cores
 from rmdata.collect.executor import InProcessExecutor
 from rmdata.collect.summary import CollectSummary, SeedResult
 from rmdata.errors import ConfigError, RmdataError
@@ -40,23 +42,84 @@ POLL_S = 1.0
 READY_TIMEOUT_S = 600.0  # an actor builds its simulator in seconds; a cluster may need to scale up first
 
 
+class _Slots:
+    """The CPU slots of a local instance with more actors than cores (``rmdata.collect.cpu_slots`` says why), as a
+    Ray actor: a counting semaphore that knows its holders, so that the driver can give back a dead actor's slot."""
+
+    def __init__(self, n: int):
+        import asyncio
+
+        self.free, self.holders, self.cond = n, set(), asyncio.Condition()
+
+    async def acquire(self, wid: int, timeout: float) -> bool:
+        import asyncio
+
+        async with self.cond:
+            if wid in self.holders:
+                return True
+            try:
+                await asyncio.wait_for(self.cond.wait_for(lambda: self.free > 0), timeout)
+            except TimeoutError:
+                return False
+            self.free -= 1
+            self.holders.add(wid)
+            return True
+
+    async def release(self, wid: int) -> bool:
+        async with self.cond:
+            if wid not in self.holders:
+                return False
+            self.holders.discard(wid)
+            self.free += 1
+            self.cond.notify()
+            return True
+
+
+class _SlotClient:
+    """An actor's side of ``_Slots``, shaped like the multiprocessing semaphore ``CpuSlot`` wraps."""
+
+    def __init__(self, slots: Any, wid: int):
+        self.slots, self.wid = slots, wid
+
+    def acquire(self, timeout: float) -> bool:
+        import ray
+
+        return bool(ray.get(self.slots.acquire.remote(self.wid, timeout)))
+
+    def release(self) -> None:
+        import ray
+
+        ray.get(self.slots.release.remote(self.wid))
+
+
+class _Held:
+    value = 0
+
+
 class _Worker:
     """The actor's body (wrapped with ``ray.remote`` at run time, so that importing this module needs no Ray)."""
 
-    def __init__(self, cfg: CollectConfig, transfer: bool):
+    def __init__(self, cfg: CollectConfig, transfer: bool, slots: Any = None, wid: int = 0):
         self.transfer = transfer
         self.tmp = Path(tempfile.mkdtemp(prefix="rmdata-ray-")) if transfer else None
         if transfer:
             cfg = replace(cfg, out=self.tmp)
+        self.cpu_slot = CpuSlot(_SlotClient(slots, wid), _Held()) if slots is not None else None
         # Transfer: the actor's folder is private, so there is nobody else's episode to look for.
-        self.executor = InProcessExecutor(cfg, recheck_store=not transfer)
+        self.executor = InProcessExecutor(cfg, recheck_store=not transfer, cpu_slot=self.cpu_slot)
         self.executor.open()
 
     def ready(self) -> int:
         return os.getpid()
 
     def collect(self, seed: int) -> tuple[SeedResult, bytes | None, str]:
-        res = self.executor.collect(seed)
+        if self.cpu_slot:
+            self.cpu_slot.acquire()
+        try:
+            res = self.executor.collect(seed)
+        finally:
+            if self.cpu_slot:
+                self.cpu_slot.release()
         if not (self.transfer and res.path is not None):
             return res, None, ""
         data = Path(res.path).read_bytes()
@@ -89,6 +152,7 @@ def _write_transferred(out: Path, data: bytes, sub: str) -> Path:
 @dataclass
 class _Actor:
     handle: Any
+    wid: int = 0
     seed: int | None = None
     ref: Any = None
     done: int = 0
@@ -104,6 +168,7 @@ class RaySummary(CollectSummary):
     collect_seconds: float = 0.0
     deaths: int = 0
     retried_seeds: list[int] = field(default_factory=list)
+    cpu_slots: int = 0  # actors doing CPU work at once (a local instance with more actors than cores); 0: no limit
 
 
 class RayExecutor:
@@ -122,6 +187,8 @@ class RayExecutor:
         self.ray_start_seconds = self.startup_seconds = self.collect_seconds = 0.0
         self._ready = False
         self._closed = False
+        self.slots: Any = None
+        self.n_slots = 0
 
     def describe(self) -> str:
         where = self.address or "local Ray"
@@ -149,7 +216,13 @@ class RayExecutor:
                               f"{cpus:g} CPUs: use --ray-cpus-per-actor {cpus / self.n_actors:g} (actors waiting "
                               "for a remote teacher need little CPU) or fewer --workers")
         remote = ray.remote(num_cpus=self.num_cpus, max_restarts=0)(_Worker)
-        self.actors = [_Actor(remote.remote(self.cfg, self.transfer)) for _ in range(self.n_actors)]
+        cores = available_cores()
+        single = len([n for n in ray.nodes() if n.get("Alive")]) == 1
+        if single and self.n_actors > cores:  # more actors than this machine's cores: CPU slots, one per core
+            self.slots = ray.remote(num_cpus=0)(_Slots).remote(cores)
+            self.n_slots = cores
+        self.actors = [_Actor(remote.remote(self.cfg, self.transfer, self.slots, i), wid=i)
+                       for i in range(self.n_actors)]
         ready, failures = [], []
         pings = {a.handle.ready.remote(): a for a in self.actors}
         done, pending = ray.wait(list(pings), num_returns=len(pings), timeout=READY_TIMEOUT_S)
@@ -203,6 +276,8 @@ class RayExecutor:
                     except ray.exceptions.RayActorError as e:
                         self.deaths += 1
                         self.actors.remove(a)
+                        if self.slots is not None:  # the slot it may have held, back to the others
+                            ray.get(self.slots.release.remote(a.wid))
                         tries[seed] = tries.get(seed, 0) + 1
                         why = f"its Ray actor died ({type(e).__name__})"
                         if tries[seed] <= RETRIES and self.actors:
@@ -233,7 +308,7 @@ class RayExecutor:
     def report(self, summary: CollectSummary) -> RaySummary:
         merged = RaySummary(**vars(summary), actors=self.n_actors, startup_seconds=self.startup_seconds,
                             ray_start_seconds=self.ray_start_seconds, collect_seconds=self.collect_seconds,
-                            deaths=self.deaths, retried_seeds=list(self.retried))
+                            deaths=self.deaths, retried_seeds=list(self.retried), cpu_slots=self.n_slots)
         merged.errors.extend(self.errors)
         merged.paths.sort(key=lambda p: p.name)
         return merged
@@ -256,6 +331,9 @@ class RayExecutor:
                 pass
             ray.kill(a.handle)
         self.actors = []
+        if self.slots is not None:
+            ray.kill(self.slots)
+            self.slots = None
         if self.started_ray:
             ray.shutdown()
 

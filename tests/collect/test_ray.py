@@ -99,3 +99,15 @@ def test_ray_options_are_checked(tmp_path):
         run_collect(_cfg(tmp_path / "x", transfer=True))
     with pytest.raises(ConfigError, match="local or ray"):
         run_collect(_cfg(tmp_path / "x", executor="slurm"))
+
+
+def test_the_cpu_slots_actor_counts_its_holders(ray_local):
+    from rmdata.collect.ray_pool import _Slots
+
+    slots = ray_local.remote(num_cpus=0)(_Slots).remote(1)
+    get = ray_local.get
+    assert get(slots.acquire.remote(1, 1.0)) and get(slots.acquire.remote(1, 1.0))  # a holder asking again: held
+    assert not get(slots.acquire.remote(2, 0.2))  # the one slot is taken: gives up after the timeout
+    assert get(slots.release.remote(1)) and not get(slots.release.remote(1))  # a dead holder's slot back, once
+    assert get(slots.acquire.remote(2, 1.0))
+    ray_local.kill(slots)
