@@ -37,7 +37,9 @@ def main() -> None:
     rows = []
     out = Path(tempfile.mkdtemp(prefix="rmdata-bench-"))
     seed = 0
-    sim.reset(0)  # the first render of a process is slow (shader compile); keep it out of the figures
+    # The first render of a process is slow (shader compile), and the first scene table imports scipy.ndimage:
+    # one-time costs of a worker's start, kept out of the per-round figures.
+    sim.scene(sim.reset(0))
     while len(rows) < args.rounds:
         ep = run_episode(sim, teacher, annotator, seed=seed, max_rounds=15, episode_id="bench",
                          main_part=entry.parts[0])

@@ -239,6 +239,15 @@ def _round_section(centered: np.ndarray, box: _Box) -> tuple[np.ndarray, np.ndar
     return offset, ext, dist, side
 
 
+def _row_medians(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Per row, ``np.median(values[i, mask[i]])`` (rows with at least one True), for all rows at once: the masked-out
+    entries sort last, and the median is the mean of the middle one or two of each row's count."""
+    v = np.sort(np.where(mask, values, np.inf), axis=1)
+    m = mask.sum(axis=1)
+    rows = np.arange(len(v))
+    return (v[rows, (m - 1) // 2] + v[rows, m // 2]) / 2
+
+
 def _cap_end(s: np.ndarray, rho: np.ndarray, r: float, sgn: float, seen: float, length: float) -> float | None:
     """Where a rounded end (a capsule's hemispherical cap of radius ``r``) really ends, when the camera cannot see its
     pole: looking along a lying capsule, the far cap shows only its top, up to the silhouette, and the seen length
@@ -258,10 +267,11 @@ def _cap_end(s: np.ndarray, rho: np.ndarray, r: float, sgn: float, seen: float, 
     cost = np.full(len(grid), np.inf)
     # A candidate needs points well over its cap (near the centre, the sphere and the side are one surface: a can's
     # side would pass), and they must lie on the sphere clearly better than on the side continued.
-    for i in np.flatnonzero(((d > CAP_SPAN * r) & beyond).sum(axis=1) >= CAP_MIN_BEYOND):
-        sphere = float(np.median(res[i, beyond[i]]))
-        if sphere < CAP_VS_SIDE * float(np.median(side[beyond[i]])):
-            cost[i] = sphere
+    ok = ((d > CAP_SPAN * r) & beyond).sum(axis=1) >= CAP_MIN_BEYOND
+    if ok.any():
+        sphere = _row_medians(res[ok], beyond[ok])
+        sides = _row_medians(np.broadcast_to(side, res.shape)[ok], beyond[ok])
+        cost[ok] = np.where(sphere < CAP_VS_SIDE * sides, sphere, np.inf)
     i = int(np.argmin(cost))
     if not cost[i] < CAP_FIT * r:
         return None

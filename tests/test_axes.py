@@ -301,3 +301,16 @@ def test_four_points_is_enough():
     p = part_from_points("tetra", np.array([[0, 0, 0], [1, 0, 0], [0, 0.5, 0], [0, 0, 0.2]], float))
     assert p.n_points == 4
     assert_frame_ok(p)
+
+
+def test_row_medians_equal_numpys_median_of_each_rows_masked_values():
+    from rmdata.axes import _row_medians
+
+    rng = np.random.default_rng(7)
+    for _ in range(100):
+        n, k = int(rng.integers(1, 12)), int(rng.integers(1, 50))
+        values = rng.normal(size=(n, k))
+        mask = rng.random((n, k)) < 0.4
+        mask[np.arange(n), rng.integers(0, k, n)] = True  # at least one value per row
+        want = np.array([np.median(values[i, mask[i]]) for i in range(n)])
+        assert np.array_equal(_row_medians(values, mask), want)
