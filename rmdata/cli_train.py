@@ -22,14 +22,15 @@ AutoModelForImageTextToText.from_pretrained) and rmdata_train.json (the recipe a
 """
 
 
+def _overrides(args: argparse.Namespace, flags: tuple[str, ...]) -> list[str]:
+    """The KEY=VALUE overrides, then the flags that name a recipe key (a flag given wins over the same override)."""
+    return list(args.overrides) + [f"{key}={getattr(args, key)}" for key in flags if getattr(args, key)]
+
+
 def _train_sft(args: argparse.Namespace) -> int:
     from rmdata.train.sft import load_sft_recipe, run_sft
 
-    overrides = list(args.overrides)
-    for key in ("data", "model", "output_dir"):
-        if getattr(args, key):
-            overrides.append(f"{key}={getattr(args, key)}")
-    recipe = load_sft_recipe(args.recipe, overrides)
+    recipe = load_sft_recipe(args.recipe, _overrides(args, ("data", "model", "output_dir")))
     print(run_sft(recipe, resume=args.resume).line())
     return EXIT_OK
 
@@ -51,11 +52,7 @@ tensorboard is installed), checkpoint-N/ (continue with --resume) and final/.
 def _train_grpo(args: argparse.Namespace) -> int:
     from rmdata.train.grpo import load_grpo_recipe, run_grpo
 
-    overrides = list(args.overrides)
-    for key in ("model", "output_dir", "tasks"):
-        if getattr(args, key):
-            overrides.append(f"{key}={getattr(args, key)}")
-    recipe = load_grpo_recipe(args.recipe, overrides)
+    recipe = load_grpo_recipe(args.recipe, _overrides(args, ("model", "output_dir", "tasks")))
     print(run_grpo(recipe, resume=args.resume).line())
     return EXIT_OK
 

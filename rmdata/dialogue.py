@@ -10,10 +10,10 @@ kept beside it.
 from __future__ import annotations
 
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from rmdata.errors import RmdataError
-from rmdata.records import Message
+from rmdata.records import IMAGE_MARKER, Message
 
 _THINK_OPEN = re.compile(r"\s*<think>")
 
@@ -60,3 +60,16 @@ def fold_hints(messages: Sequence[Message]) -> tuple[Message, ...]:
         else:
             out.append(Message(m.role, m.text))
     return tuple(out)
+
+
+def content_parts(text: str, image_part: Callable[[], dict]) -> list[dict]:
+    """A message's text as chat-template content parts: its text between ``<image>`` markers as text parts, each
+    marker as the part ``image_part()`` makes (called once per marker, in order; empty text pieces are left out)."""
+    parts: list[dict] = []
+    pieces = text.split(IMAGE_MARKER)
+    for i, piece in enumerate(pieces):
+        if piece:
+            parts.append({"type": "text", "text": piece})
+        if i < len(pieces) - 1:
+            parts.append(image_part())
+    return parts

@@ -50,9 +50,10 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from rmdata.dialogue import content_parts
 from rmdata.errors import ConfigError
 from rmdata.format.durable import fsync_path, write_text_atomic
-from rmdata.records import IMAGE_MARKER, Episode
+from rmdata.records import Episode
 from rmdata.sim.tasks import get_task
 from rmdata.train.grpo_loss import group_advantages, grpo_loss
 from rmdata.train.recipe import apply_overrides, build, read_recipe
@@ -173,20 +174,14 @@ def decode_image(data: bytes):
 def episode_messages(episode: Episode) -> list[dict]:
     """The dialogue the policy saw and wrote, as chat-template messages with the round images inline."""
     images = iter([r.image for r in episode.rounds if r.image is not None])
-    out = []
-    for m in episode.dialogue:
-        parts: list[dict] = []
-        pieces = m.text.split(IMAGE_MARKER)
-        for i, piece in enumerate(pieces):
-            if piece:
-                parts.append({"type": "text", "text": piece})
-            if i < len(pieces) - 1:
-                img = next(images, None)
-                if img is None:
-                    raise ConfigError(f"episode {episode.meta.episode_id}: more image markers than images")
-                parts.append({"type": "image", "image": decode_image(img.data)})
-        out.append({"role": m.role, "content": parts})
-    return out
+
+    def image_part() -> dict:
+        img = next(images, None)
+        if img is None:
+            raise ConfigError(f"episode {episode.meta.episode_id}: more image markers than images")
+        return {"type": "image", "image": decode_image(img.data)}
+
+    return [{"role": m.role, "content": content_parts(m.text, image_part)} for m in episode.dialogue]
 
 
 def render(processor: Any, episode: Episode) -> dict[str, Any]:

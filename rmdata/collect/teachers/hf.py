@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from rmdata.dialogue import content_parts
 from rmdata.errors import ConfigError, TeacherError
 from rmdata.records import IMAGE_MARKER, Conversation, Image
 
@@ -267,16 +268,8 @@ class HFTeacher:
         if n_markers != len(conversation.images):
             raise TeacherError(f"the conversation has {n_markers} {IMAGE_MARKER} marker(s) but "
                                f"{len(conversation.images)} image(s)")
-        messages = []
-        for m in conversation.messages:
-            content: list[dict] = []
-            pieces = m.text.split(IMAGE_MARKER)
-            for i, piece in enumerate(pieces):
-                if piece:
-                    content.append({"type": "text", "text": piece})
-                if i < len(pieces) - 1:
-                    content.append({"type": "image"})
-            messages.append({"role": m.role, "content": content})
+        messages = [{"role": m.role, "content": content_parts(m.text, lambda: {"type": "image"})}
+                    for m in conversation.messages]
         return messages, [self.decode_image(im) for im in conversation.images]
 
     def decode_image(self, image: Image):
