@@ -218,7 +218,10 @@ class PolicyServer:
         kw: dict[str, Any] = {"max_new_tokens": max_tokens, "do_sample": sample,
                               "pad_token_id": tok.pad_token_id if tok.pad_token_id is not None else tok.eos_token_id}
         if sample:
-            kw.update(temperature=temperature, top_p=top_p, top_k=0)
+            # Only temperature and top-p shape the sampling: a checkpoint's own generation settings (Qwen2.5-VL ships
+            # top_k 1 and repetition_penalty 1.05) would otherwise sample from another distribution than the
+            # policy's, which GRPO's log-probabilities assume.
+            kw.update(temperature=temperature, top_p=top_p, top_k=0, repetition_penalty=1.0)
         with self.generating, torch.inference_mode():
             was_training = self.model.training
             self.model.eval()
