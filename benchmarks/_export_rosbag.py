@@ -111,9 +111,15 @@ def _plain_export(episodes: list[Any], out: Path, ts: Any) -> int:
                 if im is not None:
                     write("/camera/image/compressed", t, T["sensor_msgs/msg/CompressedImage"](
                         header=header(t, im.camera), format=im.format, data=np.frombuffer(im.data, np.uint8)))
+                    if im.intrinsic is None:  # uncalibrated: ROS's zeros
+                        model, d, k, rr, p = "", np.zeros(0), np.zeros(9), np.zeros(9), np.zeros(12)
+                    else:  # an ideal pinhole: K, R = I, P = [K | 0]
+                        k = np.asarray(im.intrinsic, dtype=np.float64)
+                        model, d, rr = "plumb_bob", np.zeros(5), np.eye(3).reshape(-1)
+                        p = np.hstack([k.reshape(3, 3), np.zeros((3, 1))]).reshape(-1)
                     write("/camera/camera_info", t, T["sensor_msgs/msg/CameraInfo"](
-                        header=header(t, im.camera), height=im.height, width=im.width, distortion_model="",
-                        d=np.zeros(0), k=np.zeros(9), r=np.zeros(9), p=np.zeros(12), binning_x=0, binning_y=0,
+                        header=header(t, im.camera), height=im.height, width=im.width, distortion_model=model,
+                        d=d, k=k, r=rr, p=p, binning_x=0, binning_y=0,
                         roi=T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0,
                                                                   do_rectify=False)))
                 g, a = r.scene.gripper, r.action
@@ -135,6 +141,10 @@ def _plain_export(episodes: list[Any], out: Path, ts: Any) -> int:
                 write("/scene/parts", t, T["visualization_msgs/msg/MarkerArray"](markers=markers))
                 desc = None if im is None else {"format": im.format, "width": im.width, "height": im.height,
                                                 "camera": im.camera}
+                if im is not None and im.intrinsic is not None:
+                    desc["intrinsic"] = list(im.intrinsic)
+                if im is not None and im.extrinsic is not None:
+                    desc["extrinsic"] = list(im.extrinsic)
                 write("/rmdata/user", t, dumps({"round": r.index, "text": r.user_text, "hint": r.hint,
                                                 "feedback": r.feedback, "started": r.started, "image": desc}))
                 if r.hint is not None:
