@@ -27,27 +27,68 @@ MIN_SEEN_PIXELS = 30  # fewer pixels than this: the camera sees almost none of t
 RING = 2  # px: the outline ring examined around a part's mask
 
 
+def _bounds(mask: np.ndarray) -> tuple[int, int, int, int] | None:
+    """(first row, last row, first column, last column) holding a True, or None for an empty mask."""
+    rows, cols = mask.any(axis=1), mask.any(axis=0)
+    if not rows.any():
+        return None
+    return (int(rows.argmax()), len(rows) - 1 - int(rows[::-1].argmax()),
+            int(cols.argmax()), len(cols) - 1 - int(cols[::-1].argmax()))
+
+
+def _dilate_cross(mask: np.ndarray, iterations: int) -> np.ndarray:
+    """Binary dilation by the 4-neighbour cross, ``iterations`` times, nothing beyond the borders (scipy's
+    ``binary_dilation`` with its default structure and border 0), in slices: the crops here are a few thousand
+    pixels, where scipy's per-call set-up costs more than the work."""
+    out = mask
+    for _ in range(iterations):
+        grown = out.copy()
+        grown[1:] |= out[:-1]
+        grown[:-1] |= out[1:]
+        grown[:, 1:] |= out[:, :-1]
+        grown[:, :-1] |= out[:, 1:]
+        out = grown
+    return out
+
+
+def _max_filter(values: np.ndarray, radius: int) -> np.ndarray:
+    """The maximum over each (2 radius + 1)-square window, over the pixels inside the array: for values >= 0 what
+    scipy's ``grey_dilation(size=2 radius + 1)`` gives (its mirrored border only repeats pixels the window holds
+    anyway). Separable: rows, then columns."""
+    out = values.copy()
+    for k in range(1, radius + 1):
+        np.maximum(out[k:], values[:-k], out=out[k:])
+        np.maximum(out[:-k], values[k:], out=out[:-k])
+    rows = out.copy()
+    for k in range(1, radius + 1):
+        np.maximum(out[:, k:], rows[:, :-k], out=out[:, k:])
+        np.maximum(out[:, :-k], rows[:, k:], out=out[:, :-k])
+    return out
+
+
 def outline_cover(mask: np.ndarray, depth: np.ndarray, seg: np.ndarray, groups: Mapping[str, np.ndarray],
                   ring: int = RING, in_front: float = IN_FRONT) -> dict[str, float]:
     """Per group of segmentation ids, the share of the part's outline (the ``ring`` pixels around ``mask``) that
     the group covers at least ``in_front`` nearer to the camera than the part's farthest pixel next to it. One
     morphology pass for all groups."""
-    from scipy.ndimage import binary_dilation, grey_dilation
-
-    ys, xs = np.nonzero(mask)
-    if len(ys) == 0:
+    bounds = _bounds(mask)
+    if bounds is None:
         return dict.fromkeys(groups, 0.0)
     m = 2 * ring + 1  # crop to the part's neighbourhood: a part covers a few hundred of 65k pixels
-    y0, y1 = max(0, ys.min() - m), min(mask.shape[0], ys.max() + m + 1)
-    x0, x1 = max(0, xs.min() - m), min(mask.shape[1], xs.max() + m + 1)
+    y0, y1 = max(0, bounds[0] - m), min(mask.shape[0], bounds[1] + m + 1)
+    x0, x1 = max(0, bounds[2] - m), min(mask.shape[1], bounds[3] + m + 1)
     mask, depth, seg = mask[y0:y1, x0:x1], depth[y0:y1, x0:x1], seg[y0:y1, x0:x1]
-    outline = binary_dilation(mask, iterations=ring) & ~mask
+    outline = _dilate_cross(mask, ring) & ~mask
     n = int(outline.sum())
     if n == 0:
         return dict.fromkeys(groups, 0.0)
-    beside = grey_dilation(np.where(mask, depth, 0.0), size=2 * ring + 1)
+    # Depths are >= 0 (0: no return), which _max_filter needs.
+    beside = _max_filter(np.where(mask, depth, 0.0), ring)
     front = outline & (depth > 0) & (depth < beside - in_front)
-    return {g: float((front & np.isin(seg, ids)).sum()) / n for g, ids in groups.items()}
+    if not front.any():
+        return dict.fromkeys(groups, 0.0)
+    ids = seg[front]  # the few pixels in front, rather than the whole crop per group
+    return {g: float(np.isin(ids, gids).sum()) / n for g, gids in groups.items()}
 
 
 def occluded_outline(mask: np.ndarray, depth: np.ndarray, seg: np.ndarray, occluder_ids, ring: int = RING) -> float:

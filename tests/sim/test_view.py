@@ -69,3 +69,39 @@ def test_occluded_outline_is_the_one_group_cover_with_no_margin():
     share = occluded_outline(mask, depth, seg, [GRIPPER])
     assert 0.05 < share < 0.5
     assert outline_cover(mask, depth, seg, {"g": np.array([GRIPPER])})["g"] == 0.0  # 5 mm is within the margin
+
+
+def _scipy_outline_cover(mask, depth, seg, groups, ring, in_front):
+    """outline_cover written with scipy's morphology, as it was: the reference for the slice-based one."""
+    from scipy.ndimage import binary_dilation, grey_dilation
+
+    ys, xs = np.nonzero(mask)
+    if len(ys) == 0:
+        return dict.fromkeys(groups, 0.0)
+    m = 2 * ring + 1
+    y0, y1 = max(0, ys.min() - m), min(mask.shape[0], ys.max() + m + 1)
+    x0, x1 = max(0, xs.min() - m), min(mask.shape[1], xs.max() + m + 1)
+    mask, depth, seg = mask[y0:y1, x0:x1], depth[y0:y1, x0:x1], seg[y0:y1, x0:x1]
+    outline = binary_dilation(mask, iterations=ring) & ~mask
+    n = int(outline.sum())
+    if n == 0:
+        return dict.fromkeys(groups, 0.0)
+    beside = grey_dilation(np.where(mask, depth, 0.0), size=2 * ring + 1)
+    front = outline & (depth > 0) & (depth < beside - in_front)
+    return {g: float((front & np.isin(seg, ids)).sum()) / n for g, ids in groups.items()}
+
+
+def test_outline_cover_equals_scipys_morphology_exactly():
+    rng = np.random.default_rng(0)
+    groups = {"a": np.array([1, 2]), "b": np.array([3]), "none": np.array([], dtype=np.int64)}
+    covered = 0
+    for _ in range(1500):  # masks cut by the image border, empty, full, one pixel wide
+        h, w = (int(x) for x in rng.integers(2, 40, 2))
+        seg = rng.integers(-1, 6, (h, w))
+        depth = np.where(rng.random((h, w)) < 0.1, 0.0, rng.random((h, w)))
+        mask = seg == 0 if rng.random() < 0.3 else rng.random((h, w)) < rng.random() * 0.6
+        ring, in_front = int(rng.integers(1, 4)), float(rng.choice([0.0, 0.01, 0.3]))
+        got = outline_cover(mask, depth, seg, groups, ring, in_front)
+        assert got == _scipy_outline_cover(mask, depth, seg, groups, ring, in_front)
+        covered += any(v > 0 for v in got.values())
+    assert covered > 500
