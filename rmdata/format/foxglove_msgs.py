@@ -36,6 +36,7 @@ from mcap.records import Message as McapMessage
 from mcap.records import Schema as McapSchema
 from mcap_protobuf.decoder import DecoderFactory
 
+from rmdata.format.schema_check import compile_schema
 from rmdata.records import (
     SCHEMA_VERSION,
     Episode,
@@ -274,10 +275,13 @@ def json_schema(topic: str) -> dict[str, Any]:
 
 
 _VALIDATORS = {t: jsonschema.Draft202012Validator(json_schema(t)) for t in JSON_CHANNELS}
+_FAST = {t: compile_schema(json_schema(t)) for t in JSON_CHANNELS}  # yes/no, ~20x faster; see schema_check
 
 
 def schema_errors(topic: str, obj: Any, limit: int = 5) -> list[str]:
     """Where ``obj`` breaks the schema of ``topic`` ("path: message"), at most ``limit`` of them."""
+    if _FAST[topic](obj):
+        return []
     errs = sorted(_VALIDATORS[topic].iter_errors(obj), key=lambda e: [str(p) for p in e.path])
     return [f"{'/'.join(str(p) for p in e.path) or '(top)'}: {e.message}" for e in errs[:limit]]
 
