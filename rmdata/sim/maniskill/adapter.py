@@ -32,7 +32,7 @@ from rmdata.records import GoalPose, GripperPose, Outcome, Part, SceneInfo
 from rmdata.sim.parts import ExactBoxes, PartTracker
 from rmdata.sim.rendering import VULKAN_HELP
 from rmdata.sim.simulator import Observation, TaskInfo, deproject
-from rmdata.sim.view import is_occluded, occluded_outline
+from rmdata.sim.view import OCCLUDED_OUTLINE, occluded_outline, outline_cover, touches_border
 
 __all__ = ["ManiSkillSim", "ManiSkillTask", "collision_vertices", "occluded_outline", "task_success"]
 
@@ -190,6 +190,7 @@ class ManiSkillSim(ExactBoxes):
         self._robot_seg_ids: np.ndarray | None = None
         self._hand_seg_ids: np.ndarray | None = None
         self._part_seg_ids: dict[str, int] | None = None
+        self._vertices: dict[str, tuple[object, np.ndarray]] = {}  # part -> (its entity, collision vertices)
         self._tracker = PartTracker()
 
     # ------------------------------------------------------------------ frames
@@ -215,6 +216,7 @@ class ManiSkillSim(ExactBoxes):
         except Exception as e:
             raise SimulatorError(f"reset of {self.spec.env_id} failed: {e}") from e
         self._gripper_cmd = 1.0
+        self._vertices.clear()
         self._tracker.reset()  # a new episode: no part has a last round
         _, self._R0 = self._tcp()
         self._axes0 = axes_from_matrix(self._R0)
@@ -250,7 +252,17 @@ class ManiSkillSim(ExactBoxes):
         pose = actor.pose
         p, R = _as_np(pose.p)[0].astype(np.float64), quat_wxyz_to_matrix(_as_np(pose.q)[0])
         # One rule for exact boxes in every adapter (rmdata.axes.part_from_box): the actor's own axes by extent.
-        return part_from_box(name, collision_vertices(actor) @ R.T + p, R)
+        return part_from_box(name, self._local_vertices(name, actor) @ R.T + p, R)
+
+    def _local_vertices(self, name: str, actor) -> np.ndarray:
+        """``collision_vertices`` of a part, built once per episode: its shapes do not change, and building them
+        (trimesh primitives) took ~1 ms a part, several times a round. Checked against the entity, in case the env
+        rebuilt its scene."""
+        comp = actor._objs[0]
+        hit = self._vertices.get(name)
+        if hit is None or hit[0] is not comp:
+            hit = self._vertices[name] = (comp, collision_vertices(actor))
+        return hit[1]
 
     def _robot_ids(self) -> np.ndarray:
         if self._robot_seg_ids is None:  # fixed until the scene is rebuilt
@@ -311,12 +323,15 @@ class ManiSkillSim(ExactBoxes):
             return self._tracker.from_exact(mesh or self._mesh_part(name, actor))
         others = np.array([i for n, i in ids.items() if n != name], dtype=np.int64)
         robot = self._robot_ids()
-        occluded = is_occluded(mask, obs.depth, obs.segmentation, np.concatenate([robot, others]))
+        # is_occluded's cover (robot and other parts) and the robot's alone, from one pass over the outline
+        cover = outline_cover(mask, obs.depth, obs.segmentation,
+                              {"any": np.concatenate([robot, others]), "robot": robot}, in_front=0.0)
+        occluded = touches_border(mask) or cover["any"] > OCCLUDED_OUTLINE
         try:
             part = self._tracker.from_points(name, pts, occluded)
         except DegenerateCloudError:
             return self._tracker.from_exact(mesh or self._mesh_part(name, actor))
-        if occluded_outline(mask, obs.depth, obs.segmentation, robot) > MAX_OCCLUDED_OUTLINE:
+        if cover["robot"] > MAX_OCCLUDED_OUTLINE:
             mesh = mesh or self._mesh_part(name, actor)
             if np.linalg.norm(part.center[:2] - mesh.center[:2]) > MAX_OCCLUDED_DRIFT:
                 return self._tracker.from_exact(mesh)
