@@ -5,7 +5,11 @@ own   = scene extraction (deprojection + PCA) + prompt (text + image encoding) +
 The scripted teacher and annotator stand in for a model and a person and are reported apart. Target: own <= 10 % of
 the floor.
 
+Then the throughput of the machine with the scripted teacher and annotator: kept episodes per minute for 1 and 2
+worker processes (``--workers``; each worker a warm simulator, its start-up printed apart), through the collector.
+
     .venv/bin/python benchmarks/bench_loop.py --task stack_cube --rounds 40
+    .venv/bin/python benchmarks/bench_loop.py --task mw_close_drawer --workers ""   # the per-round figures only
 """
 
 from __future__ import annotations
@@ -23,6 +27,8 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=40, help="rounds to measure (whole episodes are run)")
     ap.add_argument("--image-size", type=int, default=256)
     ap.add_argument("--quiet", action="store_true", help="only the totals, no per-round rows")
+    ap.add_argument("--workers", default="1,2", help="worker counts for the throughput rows (empty: none)")
+    ap.add_argument("--episodes-per-worker", type=int, default=3)
     args = ap.parse_args()
 
     from rmdata.collect.annotators.scripted import ScriptedAnnotator
@@ -66,6 +72,28 @@ def main() -> None:
     print(f"\n{args.task}: {n} rounds in {seed} episodes; per round: floor (sim+render) {F / n * 1e3:.1f} ms, "
           f"rmdata own {O / n * 1e3:.2f} ms, scripted teacher+annotator {X / n * 1e3:.2f} ms")
     print(f"own / floor = {O / F:.1%}  (target <= 10 %)")
+    counts = [int(n) for n in args.workers.split(",") if n.strip()]
+    if counts:
+        _throughput(args.task, counts, args.episodes_per_worker, args.image_size, out)
+
+
+def _throughput(task: str, counts: list[int], per_worker: int, image_size: int, tmp: Path) -> None:
+    """Kept episodes per minute of ``rmdata collect`` with the scripted teacher and annotator, per worker count: the
+    window from all workers ready to the last episode (start-up apart)."""
+    import os
+
+    from rmdata.collect.collector import run_collect, run_parallel
+    from rmdata.collect.config import CollectConfig
+
+    print(f"\n{task}, scripted teacher and annotator, {os.cpu_count()} CPU cores")
+    print(f"{'workers':>7} {'episodes':>8} {'kept':>5} {'start-up s':>10} {'window s':>9} {'kept/min':>8}")
+    for n in counts:
+        cfg = CollectConfig(task=task, episodes=per_worker * n, out=tmp / f"workers-{n}", image_size=image_size,
+                            progress=False, workers=n)
+        s = run_parallel(cfg) if n == 1 else run_collect(cfg)  # N = 1 in a worker process too, as N > 1
+        rate = 60 * s.kept / s.collect_seconds if s.collect_seconds > 0 else 0.0
+        print(f"{n:>7} {s.attempted:>8} {s.kept:>5} {s.startup_seconds:>10.1f} {s.collect_seconds:>9.1f} "
+              f"{rate:>8.1f}")
 
 
 if __name__ == "__main__":
