@@ -128,3 +128,29 @@ def test_lift_cube_is_solved_by_the_oracle():
         assert s.state()["red cube"]["position"][2] >= 0.10
     finally:
         s.close()
+
+
+def test_held_parts_skip_only_parts_the_robot_does_not_touch(sim, monkeypatch):
+    """_held_parts tests is_grasping only on parts in contact with the robot: each round of a scripted solve it names
+    exactly the parts ManiSkill's is_grasping names when asked of every part, and the cube is held in some."""
+    from rmdata.sim.maniskill import adapter
+
+    def every_part():
+        return {name for name, attr in sim.spec.parts.items()
+                if bool(adapter._as_np(sim._u.agent.is_grasping(sim._part_object(attr))).reshape(-1)[0])}
+
+    rounds = []
+    scene = type(sim).scene
+
+    def checked(self, obs):
+        if self._gripper_cmd <= 0:  # closed: the case _held_parts tests at all
+            rounds.append((self._held_parts(), every_part(), self._touching_robot()))
+        return scene(self, obs)
+
+    monkeypatch.setattr(type(sim), "scene", checked)
+    ep = run_episode(sim, ScriptedTeacher(), ScriptedAnnotator(), seed=3, max_rounds=15, episode_id="ep_t",
+                     main_part="red cube")
+    assert ep.meta.success and rounds
+    assert all(fast == full for fast, full, _ in rounds), rounds
+    assert any("red cube" in fast for fast, _, _ in rounds)  # the carried cube
+    assert all(touching is not None for _, _, touching in rounds)  # CPU physics lists its contacts

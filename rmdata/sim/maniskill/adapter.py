@@ -191,6 +191,7 @@ class ManiSkillSim(ExactBoxes):
         self._hand_seg_ids: np.ndarray | None = None
         self._part_seg_ids: dict[str, int] | None = None
         self._vertices: dict[str, tuple[object, np.ndarray]] = {}  # part -> (its entity, collision vertices)
+        self._robot_entities: list | None = None
         self._tracker = PartTracker()
 
     # ------------------------------------------------------------------ frames
@@ -213,6 +214,7 @@ class ManiSkillSim(ExactBoxes):
             obs, _ = self._u.reset(seed=int(seed), options={"reconfigure": True} if self.fresh_physics else None)
             if self.fresh_physics:
                 self._robot_seg_ids = self._hand_seg_ids = self._part_seg_ids = None  # new entities
+                self._robot_entities = None
         except Exception as e:
             raise SimulatorError(f"reset of {self.spec.env_id} failed: {e}") from e
         self._gripper_cmd = 1.0
@@ -283,13 +285,38 @@ class ManiSkillSim(ExactBoxes):
         if self._gripper_cmd > 0:  # commanded open (+1): nothing is held, and each contact query costs ~1 ms
             return set()
         held = set()
+        touching = self._touching_robot()
         for name, attr in self.spec.parts.items():
+            obj = self._part_object(attr)
+            # ManiSkill's is_grasping (every agent's) needs contact forces between the fingers and the object: a
+            # part the robot does not touch is not held, and the test costs ~2 ms of small torch operations.
+            if touching is not None and not any(e == obj._bodies[0].entity for e in touching):
+                continue
             try:
-                if bool(_as_np(self._u.agent.is_grasping(self._part_object(attr))).reshape(-1)[0]):
+                if bool(_as_np(self._u.agent.is_grasping(obj)).reshape(-1)[0]):
                     held.add(name)
             except Exception:  # an agent without is_grasping, or an object it cannot test: say nothing of it
                 return set()
         return held
+
+    def _touching_robot(self) -> list | None:
+        """The entities in contact with a robot link now, or None where the physics cannot list its contacts (GPU
+        simulation)."""
+        try:
+            contacts = self._u.scene.px.get_contacts()
+            if self._robot_entities is None:
+                self._robot_entities = [link._bodies[0].entity for link in self._u.agent.robot.links]
+        except Exception:
+            return None
+        links = self._robot_entities
+        out = []
+        for c in contacts:
+            a, b = c.bodies[0].entity, c.bodies[1].entity
+            if any(a == link for link in links):
+                out.append(b)
+            if any(b == link for link in links):
+                out.append(a)
+        return out
 
     def _part_ids(self) -> dict[str, int]:
         if self._part_seg_ids is None:  # fixed until the scene is rebuilt
