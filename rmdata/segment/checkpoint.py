@@ -5,7 +5,7 @@ comes from the backbone's own weights: for the CPU default the ImageNet file of 
                               "training": {"steps": 3000, "database": "...", "held_out_parts": [...], ...}}
     DIR/heads.safetensors    the trainable parameters (``Segm.head_state_dict``)
     DIR/optimizer.safetensors  the optimizer's state, for ``rmdata segment train --resume``: its tensors, and its
-                             numbers (step, hyperparameters) as JSON in the file's metadata
+                             numbers (step, hyperparameters) as JSON in the file's metadata (format.optimizer_state)
 
 safetensors holds tensors (and string metadata) only, so no checkpoint file can run code when loaded: nothing here
 is pickled. Each file is written under a
@@ -21,6 +21,8 @@ from typing import TYPE_CHECKING, Any
 
 from rmdata.errors import ConfigError
 from rmdata.format.durable import write_atomic, write_text_atomic
+from rmdata.format.optimizer_state import load_optimizer_state as read_optimizer_state
+from rmdata.format.optimizer_state import save_optimizer_state
 
 if TYPE_CHECKING:
     import torch
@@ -42,8 +44,7 @@ def save_checkpoint(folder: Path | str, model: Segm, training: dict[str, Any],
     heads = {k: v.detach().contiguous().cpu() for k, v in model.head_state_dict().items()}
     write_atomic(folder / HEADS_NAME, lambda p: save_file(heads, str(p)))
     if optimizer is not None:
-        tensors, numbers = _flatten_optimizer(optimizer.state_dict(), int(training.get("steps", 0)))
-        write_atomic(folder / OPTIMIZER_NAME, lambda p: save_file(tensors, str(p), metadata={"rmdata": numbers}))
+        save_optimizer_state(folder / OPTIMIZER_NAME, optimizer.state_dict(), int(training.get("steps", 0)))
     meta = {"schema_version": SCHEMA_VERSION, "kind": KIND, "config": model.config(), "training": training}
     write_text_atomic(folder / CONFIG_NAME, json.dumps(meta, indent=2, ensure_ascii=False) + "\n")
     return folder / CONFIG_NAME
@@ -101,42 +102,9 @@ def load_checkpoint(folder: Path | str, *, weights: Path | None = None) -> tuple
     return model, meta
 
 
-def _flatten_optimizer(state: dict, step: int) -> tuple[dict[str, torch.Tensor], str]:
-    """An optimizer's state dict as safetensors' two parts: its per-parameter tensors under "<param>.<name>", and
-    everything else (the step, the parameter groups, per-parameter numbers) as JSON."""
-    import torch
-
-    tensors: dict[str, torch.Tensor] = {}
-    numbers: dict[str, dict[str, Any]] = {}
-    for index, per_param in state["state"].items():
-        for name, value in per_param.items():
-            if isinstance(value, torch.Tensor):
-                tensors[f"{index}.{name}"] = value.detach().contiguous().cpu()
-            else:
-                numbers.setdefault(str(index), {})[name] = value
-    return tensors, json.dumps({"step": step, "param_groups": state["param_groups"], "numbers": numbers})
-
-
 def load_optimizer_state(folder: Path | str, step: int) -> dict | None:
     """The optimizer state saved with the heads of ``step``, or None (none saved, or one of another step)."""
-    from safetensors import SafetensorError, safe_open
-
-    path = Path(folder) / OPTIMIZER_NAME
-    if not path.is_file():
-        return None
-    try:
-        with safe_open(str(path), framework="pt") as f:
-            meta = json.loads((f.metadata() or {}).get("rmdata", "null"))
-            tensors = {key: f.get_tensor(key) for key in f.keys()}
-    except (OSError, SafetensorError, ValueError) as e:
-        raise ConfigError(f"{path} does not load as an optimizer state: {e}") from None
-    if not isinstance(meta, dict) or meta.get("step") != step:
-        return None
-    per_param: dict[int, dict[str, Any]] = {int(i): dict(v) for i, v in meta.get("numbers", {}).items()}
-    for key, value in tensors.items():
-        index, name = key.split(".", 1)
-        per_param.setdefault(int(index), {})[name] = value
-    return {"state": per_param, "param_groups": meta["param_groups"]}
+    return read_optimizer_state(Path(folder) / OPTIMIZER_NAME, step)
 
 
 __all__ = ["CONFIG_NAME", "HEADS_NAME", "KIND", "load_checkpoint", "load_optimizer_state", "read_json_object",

@@ -53,6 +53,7 @@ from typing import Any
 from rmdata.dialogue import content_parts
 from rmdata.errors import ConfigError
 from rmdata.format.durable import fsync_path, write_text_atomic
+from rmdata.format.optimizer_state import load_optimizer_state, save_optimizer_state
 from rmdata.records import Episode
 from rmdata.sim.tasks import get_task
 from rmdata.train.grpo_loss import group_advantages, grpo_loss
@@ -62,6 +63,7 @@ from rmdata.train.sft import LORA_DEFAULTS, load_model, lora_config, use_bf16
 from rmdata.version import __version__
 
 METRICS, STATE, FINAL_DIR = "metrics.jsonl", "rmdata_grpo_state.json", "final"
+OPTIMIZER = "optimizer.safetensors"  # format.optimizer_state: tensors and JSON, no pickle
 TEST_PAUSE_ENV = "RMDATA_TEST_GRPO_PAUSE"  # test-only: "<step>" waits after that step's rollouts, to be killed there
 CHECKPOINT = re.compile(r"checkpoint-(\d+)$")
 SCHEDULERS = ("cosine", "constant", "linear")
@@ -223,14 +225,12 @@ def checkpoints(out: Path) -> list[tuple[int, Path]]:
 
 
 def save_checkpoint(out: Path, step: int, model: Any, processor: Any, optimizer: Any, keep: int) -> Path:
-    import torch
-
     final = out / f"checkpoint-{step}"
     tmp = out / f".checkpoint-{step}.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
     model.save_pretrained(str(tmp))
     processor.save_pretrained(str(tmp))
-    torch.save(optimizer.state_dict(), tmp / "optimizer.pt")
+    save_optimizer_state(tmp / OPTIMIZER, optimizer.state_dict(), step)
     write_text_atomic(tmp / STATE, json.dumps({"step": step, "rmdata_version": __version__}) + "\n")
     shutil.rmtree(final, ignore_errors=True)
     os.replace(tmp, final)
@@ -395,8 +395,9 @@ def run_grpo(recipe: GrpoRecipe, *, resume: bool = False, log=print) -> GrpoResu
         ref.to(next(model.parameters()).device).eval().requires_grad_(False)
     params = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.AdamW(params, lr=recipe.learning_rate, weight_decay=recipe.weight_decay)
-    if start is not None and (start / "optimizer.pt").is_file():
-        optimizer.load_state_dict(torch.load(start / "optimizer.pt", weights_only=True))  # tensors and numbers only
+    saved = load_optimizer_state(start / OPTIMIZER, start_step) if start is not None else None
+    if saved is not None:
+        optimizer.load_state_dict(saved)
     scheduler = _scheduler(recipe, optimizer)
     for _ in range(start_step):
         scheduler.step()
