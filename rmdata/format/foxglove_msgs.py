@@ -275,7 +275,7 @@ def json_schema(topic: str) -> dict[str, Any]:
 
 
 _VALIDATORS = {t: jsonschema.Draft202012Validator(json_schema(t)) for t in JSON_CHANNELS}
-_FAST = {t: compile_schema(json_schema(t)) for t in JSON_CHANNELS}  # yes/no, ~20x faster; see schema_check
+_FAST = {t: compile_schema(json_schema(t)) for t in JSON_CHANNELS}  # yes/no first; see schema_check
 
 
 def schema_errors(topic: str, obj: Any, limit: int = 5) -> list[str]:

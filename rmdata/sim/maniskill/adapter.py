@@ -287,12 +287,12 @@ class ManiSkillSim(ExactBoxes):
         held = set()
         touching = self._touching_robot()
         for name, attr in self.spec.parts.items():
-            obj = self._part_object(attr)
-            # ManiSkill's is_grasping (every agent's) needs contact forces between the fingers and the object: a
-            # part the robot does not touch is not held, and the test costs ~2 ms of small torch operations.
-            if touching is not None and not any(e == obj._bodies[0].entity for e in touching):
-                continue
             try:
+                obj = self._part_object(attr)
+                # ManiSkill's is_grasping (every agent's) needs contact forces between the fingers and the object:
+                # a part the robot does not touch is not held, and the test costs ~2 ms of small torch operations.
+                if touching is not None and not any(e == obj._bodies[0].entity for e in touching):
+                    continue
                 if bool(_as_np(self._u.agent.is_grasping(obj)).reshape(-1)[0]):
                     held.add(name)
             except Exception:  # an agent without is_grasping, or an object it cannot test: say nothing of it
