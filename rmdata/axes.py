@@ -102,15 +102,23 @@ def _signed(v: np.ndarray, ref: np.ndarray | None, prefer_up: bool) -> np.ndarra
     return _canonical_sign(v, prefer_up)
 
 
+def _cross(a, b) -> np.ndarray:
+    """``np.cross`` of two float64 3-vectors: the same products and differences, so the same bits, without the
+    general-shape machinery that makes each call ~10 us (a fit takes a dozen)."""
+    a0, a1, a2 = a.tolist() if isinstance(a, np.ndarray) else a
+    b0, b1, b2 = b.tolist() if isinstance(b, np.ndarray) else b
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def _min_area_rect_axis(centered: np.ndarray, normal: np.ndarray) -> np.ndarray:
     """Direction of the longer side of the smallest rectangle around the points projected on the plane ⟂ normal."""
     from scipy.spatial import ConvexHull, QhullError
 
-    e1 = np.cross(normal, [1.0, 0.0, 0.0])
+    e1 = _cross(normal, [1.0, 0.0, 0.0])
     if np.linalg.norm(e1) < 1e-6:
-        e1 = np.cross(normal, [0.0, 1.0, 0.0])
+        e1 = _cross(normal, [0.0, 1.0, 0.0])
     e1 /= np.linalg.norm(e1)
-    e2 = np.cross(normal, e1)
+    e2 = _cross(normal, e1)
     xy = centered @ np.stack([e1, e2], axis=1)
     try:
         hull = xy[ConvexHull(xy).vertices]
@@ -135,7 +143,7 @@ def _rect_frame(centered: np.ndarray, normal: np.ndarray) -> np.ndarray:
     a = _min_area_rect_axis(centered, normal)
     a = a - normal * float(a @ normal)
     a /= np.linalg.norm(a)
-    return np.stack([a, np.cross(normal, a), normal])
+    return np.stack([a, _cross(normal, a), normal])
 
 
 class _Box:
@@ -161,7 +169,7 @@ def _candidate_frames(centered: np.ndarray, evals: np.ndarray, evecs: np.ndarray
         # the minimum-area rectangle, which follows the faces.
         normal = UP if evals[0] / scale > ISOTROPIC_RATIO else evecs[:, 0]
         return [gravity, _rect_frame(centered, normal)]
-    pca = np.stack([evecs[:, 2], np.cross(evecs[:, 0], evecs[:, 2]), evecs[:, 0]])
+    pca = np.stack([evecs[:, 2], _cross(evecs[:, 0], evecs[:, 2]), evecs[:, 0]])
     return [gravity, pca, _rect_frame(centered, evecs[:, 0])]
 
 
@@ -207,7 +215,9 @@ def _upright_ellipsoid(centered: np.ndarray, box: _Box) -> tuple[np.ndarray, np.
 def _round_section(centered: np.ndarray, box: _Box) -> tuple[np.ndarray, np.ndarray, float, float] | None:
     """A circle across the box's longest axis fit to the points of the middle 60 % of its length (the ends may be
     caps): (centre offset in the box frame, extents, median distance to the circle, median distance to the box's
-    four side faces), or None when the box is not elongated or the circle cannot be the part's."""
+    four side faces), or None when the box is not elongated, the circle cannot be the part's, or the points lie on
+    the box's side faces as close as ``CYLINDER_GAIN`` allows (a box's section: its rounded ends are then never
+    searched for, the costly part of the fit)."""
     k = int(np.argmax(box.ext))
     o = [j for j in range(3) if j != k]
     if box.ext[k] <= TIE_RATIO * box.ext[o].max():
@@ -227,6 +237,8 @@ def _round_section(centered: np.ndarray, box: _Box) -> tuple[np.ndarray, np.ndar
     dist = float(np.median(np.abs(np.hypot(a - ca, b - cb) - r)))
     lo, hi = box.lo[o], box.hi[o]
     side = float(np.median(np.minimum.reduce([a - lo[0], hi[0] - a, b - lo[1], hi[1] - b])))
+    if not dist < CYLINDER_GAIN * side:
+        return None
     rho = np.hypot(local[:, o[0]] - ca, local[:, o[1]] - cb)
     lo_k, hi_k = box.lo[k], box.hi[k]
     for sgn in (-1.0, 1.0):
@@ -248,6 +260,19 @@ def _row_medians(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return (v[rows, (m - 1) // 2] + v[rows, m // 2]) / 2
 
 
+def _subset_medians(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """``_row_medians`` of one vector (N,) under each row of ``mask`` (R, N), without an (R, N) sort: the vector is
+    sorted once, and each row's middle entries are found by counting its members in that order. The same entries,
+    so the same numbers."""
+    order = np.argsort(values, kind="stable")
+    count = np.cumsum(mask[:, order], axis=1)
+    m = count[:, -1]
+    lo = (count > ((m - 1) // 2)[:, None]).argmax(axis=1)
+    hi = (count > (m // 2)[:, None]).argmax(axis=1)
+    ranked = values[order]
+    return (ranked[lo] + ranked[hi]) / 2
+
+
 def _cap_end(s: np.ndarray, rho: np.ndarray, r: float, sgn: float, seen: float, length: float) -> float | None:
     """Where a rounded end (a capsule's hemispherical cap of radius ``r``) really ends, when the camera cannot see its
     pole: looking along a lying capsule, the far cap shows only its top, up to the silhouette, and the seen length
@@ -258,19 +283,21 @@ def _cap_end(s: np.ndarray, rho: np.ndarray, r: float, sgn: float, seen: float, 
     cap = sgn * (s - (seen - sgn * length / 2)) > 0.3 * length  # the last 20 % of the length
     if cap.sum() < CAP_MIN_POINTS:
         return None
-    sc, rc = s[cap], rho[cap]
     grid = seen - sgn * r + sgn * np.linspace(-0.3 * r, 0.9 * r, 121)
+    # Only points beyond some candidate centre take part in any median: the others (the middle of a long part's
+    # last 20 %) are left out before the (candidates x points) arrays are built.
+    cap &= sgn * (s - grid[0]) > 0
+    sc, rc = s[cap], rho[cap]
     d = sgn * (sc[None, :] - grid[:, None])  # axial distance beyond each candidate centre
     beyond = d > 0  # on the hemisphere, not the side, if this were the centre
-    res = np.abs(np.hypot(d, rc[None, :]) - r)
-    side = np.abs(rc - r)
     cost = np.full(len(grid), np.inf)
     # A candidate needs points well over its cap (near the centre, the sphere and the side are one surface: a can's
     # side would pass), and they must lie on the sphere clearly better than on the side continued.
     ok = ((d > CAP_SPAN * r) & beyond).sum(axis=1) >= CAP_MIN_BEYOND
     if ok.any():
-        sphere = _row_medians(res[ok], beyond[ok])
-        sides = _row_medians(np.broadcast_to(side, res.shape)[ok], beyond[ok])
+        d, beyond = d[ok], beyond[ok]
+        sphere = _row_medians(np.abs(np.sqrt(d * d + (rc * rc)[None, :]) - r), beyond)
+        sides = _subset_medians(np.abs(rc - r), beyond)
         cost[ok] = np.where(sphere < CAP_VS_SIDE * sides, sphere, np.inf)
     i = int(np.argmin(cost))
     if not cost[i] < CAP_FIT * r:
@@ -324,7 +351,7 @@ def _label(frame: np.ndarray, ext: np.ndarray, prior: Part | None) -> tuple[np.n
     nor = _signed(frame[order[2]], ref_n, prefer_up=True)
     nor = nor - lon * float(nor @ lon)  # exact orthogonality against rounding
     nor /= np.linalg.norm(nor)
-    return lon, np.cross(lon, nor), nor, ext[order]
+    return lon, _cross(lon, nor), nor, ext[order]
 
 
 def part_from_points(name: str, points: np.ndarray, *, source: str = "points", prior: Part | None = None) -> Part:
@@ -360,10 +387,9 @@ def part_from_points(name: str, points: np.ndarray, *, source: str = "points", p
             box = kept
     frame, center, ext = box.frame, mean + box.frame.T @ ((box.lo + box.hi) / 2), box.ext
     round_fit = _upright_ellipsoid(centered, box) if len(pts) >= ELLIPSOID_MIN_POINTS else None
-    section = _round_section(centered, box)
     if round_fit is not None and round_fit[3] < ELLIPSOID_GAIN * box.face_dist:
         frame, center, ext = round_fit[0], mean + round_fit[1], round_fit[2]
-    elif section is not None and section[2] < CYLINDER_GAIN * section[3]:
+    elif (section := _round_section(centered, box)) is not None:  # it holds only a circle closer than the faces
         center, ext = mean + box.frame.T @ section[0], section[1]
     lon, bin_, nor, size = _label(frame, ext, prior)
     return Part(name=name, center=center, size=size, longitudinal=lon, normal=nor, binormal=bin_,
@@ -398,7 +424,7 @@ def part_from_box(name: str, points: np.ndarray, R: np.ndarray, source: str = "m
     bi = next(k for k in rest if k != ni)
     lon = _canonical_sign(R[:, li])
     nor = _canonical_sign(R[:, ni], prefer_up=True)
-    return Part(name, R @ ((lo + hi) / 2), [ext[li], ext[bi], ext[ni]], lon, nor, np.cross(lon, nor),
+    return Part(name, R @ ((lo + hi) / 2), [ext[li], ext[bi], ext[ni]], lon, nor, _cross(lon, nor),
                 n_points=len(local), source=source)
 
 

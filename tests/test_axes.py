@@ -314,3 +314,29 @@ def test_row_medians_equal_numpys_median_of_each_rows_masked_values():
         mask[np.arange(n), rng.integers(0, k, n)] = True  # at least one value per row
         want = np.array([np.median(values[i, mask[i]]) for i in range(n)])
         assert np.array_equal(_row_medians(values, mask), want)
+
+
+def test_subset_medians_equal_numpys_median_of_each_rows_subset():
+    """One vector under many masks, with ties among its values (what a cap's side distances hold)."""
+    from rmdata.axes import _subset_medians
+
+    rng = np.random.default_rng(8)
+    for _ in range(100):
+        n, k = int(rng.integers(1, 12)), int(rng.integers(1, 60))
+        values = rng.integers(0, 6, k) * 0.25 if rng.random() < 0.5 else rng.normal(size=k)
+        mask = rng.random((n, k)) < rng.random()
+        mask[np.arange(n), rng.integers(0, k, n)] = True
+        want = np.array([np.median(values[mask[i]]) for i in range(n)])
+        assert np.array_equal(_subset_medians(values, mask), want)
+
+
+def test_cross_is_numpys_bit_for_bit():
+    from rmdata.axes import _cross
+
+    rng = np.random.default_rng(9)
+    for _ in range(2000):
+        a, b = rng.normal(size=3) * 10.0 ** rng.integers(-8, 8), rng.normal(size=3)
+        if rng.random() < 0.2:
+            b = np.array([1.0, 0.0, 0.0]) if rng.random() < 0.5 else [0.0, 1.0, 0.0]
+        assert np.array_equal(_cross(a, b), np.cross(a, b))
+        assert np.array_equal(np.signbit(_cross(a, b)), np.signbit(np.cross(a, b)))
