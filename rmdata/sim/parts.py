@@ -85,9 +85,30 @@ class ExactBoxes:
     def _held_parts(self) -> set[str]:
         return set()
 
+    def _part_pixels(self, obs) -> dict[str, np.ndarray]:
+        """Each part's pixels in ``obs`` (bool masks), from its segmentation."""
+        raise NotImplementedError
+
+    def _masks(self, obs) -> dict[str, np.ndarray]:
+        """``_part_pixels(obs)``, computed once per frame: the table's fits and the view notes both need them. Kept
+        for the last frame's segmentation array (by identity) and read-only, as they are shared."""
+        cached = getattr(self, "_mask_cache", None)
+        if cached is not None and cached[0] is obs.segmentation:
+            return cached[1]
+        masks = self._part_pixels(obs)
+        for m in masks.values():
+            m.flags.writeable = False
+        self._mask_cache = (obs.segmentation, masks)
+        return masks
+
+    def part_masks(self, obs) -> dict[str, np.ndarray]:
+        """Every named part's pixels in ``obs``, in the task's order (the Simulator seam's hook; the caller's own
+        copies)."""
+        return {name: m.copy() for name, m in self._masks(obs).items()}
+
     def _seen(self, obs) -> tuple[str, ...]:
         parts, gripper, arm = self._view_ids()
-        return view_notes(obs.depth, obs.segmentation, parts, gripper, arm, self._held_parts())
+        return view_notes(obs.depth, obs.segmentation, parts, gripper, arm, self._held_parts(), masks=self._masks(obs))
 
     def scene(self, obs) -> SceneInfo:
         return replace(self._scene(obs, truth=False)[0], seen=self._seen(obs))

@@ -112,17 +112,19 @@ def _same_object(a: str, b: str) -> bool:
 
 
 def view_notes(depth: np.ndarray, seg: np.ndarray, parts: Mapping[str, np.ndarray], gripper_ids: np.ndarray,
-               arm_ids: np.ndarray, held: Iterable[str] = ()) -> tuple[str, ...]:
+               arm_ids: np.ndarray, held: Iterable[str] = (),
+               masks: Mapping[str, np.ndarray] | None = None) -> tuple[str, ...]:
     """What the frame shows of each part beyond its table row, as clauses ("the gripper hides part of the carrot").
 
     ``parts`` maps a part name to its segmentation ids, ``gripper_ids`` and ``arm_ids`` the robot's (the hand and
-    fingers, the rest of the arm); ``held`` names the parts the fingers hold (from the simulator's contacts)."""
+    fingers, the rest of the arm); ``held`` names the parts the fingers hold (from the simulator's contacts);
+    ``masks``, each part's pixels where the caller has them already (else they come from ``parts``' ids)."""
     held = set(held)
     notes = []
     for name, ids in parts.items():
         if name in held:
             notes.append(f"the {name} is held between the gripper's fingers")
-        mask = np.isin(seg, ids)
+        mask = masks[name] if masks is not None else np.isin(seg, ids)
         if int(mask.sum()) < MIN_SEEN_PIXELS:
             notes.append(f"the camera sees almost none of the {name}")
             continue

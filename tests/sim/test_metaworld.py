@@ -228,6 +228,19 @@ def test_depth_deprojects_onto_the_true_parts(sim):
             assert np.linalg.norm(sim.scene(obs).part(name).center - true.center) < 0.01
 
 
+def test_part_masks_are_the_parts_geoms_once_per_frame(sim):
+    obs = sim.reset(3)
+    masks = sim.part_masks(obs)
+    for name, geoms in sim._part_geoms.items():
+        assert np.array_equal(masks[name], np.isin(obs.segmentation, geoms)) and masks[name].any()
+        masks[name][:] = False  # the caller's copy: the frame's own masks are not touched
+        shared = sim.part_mask(obs, name)
+        assert np.array_equal(shared, np.isin(obs.segmentation, geoms)) and not shared.flags.writeable
+        assert sim.part_mask(obs, name) is shared  # computed once for the frame
+    later = sim.observe()
+    assert sim.part_mask(later, sim.spec.main_part) is not sim.part_mask(obs, sim.spec.main_part)
+
+
 def test_success_is_false_at_reset_and_true_after_a_scripted_solve(sim):
     assert scripted_success(sim, seed=7)
     flags = sim.state()["flags"]

@@ -19,7 +19,10 @@ def frame():
 
 def notes(seg, depth, held=(), parts=None):
     parts = parts or {"cube": np.array([CUBE]), "plate": np.array([PLATE])}
-    return view_notes(depth, seg, parts, np.array([GRIPPER]), np.array([ARM]), held)
+    out = view_notes(depth, seg, parts, np.array([GRIPPER]), np.array([ARM]), held)
+    masks = {name: np.isin(seg, ids) for name, ids in parts.items()}  # as an adapter hands them over
+    assert view_notes(depth, seg, parts, np.array([GRIPPER]), np.array([ARM]), held, masks=masks) == out
+    return out
 
 
 def test_a_free_part_in_full_view_gets_no_note():

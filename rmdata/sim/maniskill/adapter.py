@@ -324,7 +324,7 @@ class ManiSkillSim(ExactBoxes):
                                   for name, attr in self.spec.parts.items()}
         return self._part_seg_ids
 
-    def part_masks(self, obs: Observation) -> dict[str, np.ndarray]:
+    def _part_pixels(self, obs: Observation) -> dict[str, np.ndarray]:
         """Every named part's pixels in ``obs``: its segmentation holds ManiSkill's per-scene ids, one per actor or
         link, and each part is one of them. ``obs`` must come from the current scene (a ``fresh_physics`` reset
         rebuilds it with new ids)."""
@@ -343,7 +343,7 @@ class ManiSkillSim(ExactBoxes):
 
     def _seen_part(self, obs: Observation, name: str, actor, mesh: Part | None) -> Part:
         ids = self._part_ids()
-        mask = obs.segmentation == ids[name]
+        mask = self._masks(obs)[name]
         pts = deproject(obs.depth, mask, obs.intrinsic, obs.extrinsic)
         if len(pts) < MIN_VISIBLE_POINTS:
             # Occluded (usually by the gripper holding it): the exact box keeps the table complete.

@@ -295,12 +295,20 @@ class MetaWorldSim(ExactBoxes):
                            camera=self.camera, timings={"render": time.perf_counter() - t})
 
     def part_mask(self, obs: Observation, name: str) -> np.ndarray:
-        """Pixels of a part in an observation (its segmentation holds MuJoCo geom ids, -1 for the background)."""
-        return np.isin(obs.segmentation, self._part_geoms[name])
+        """Pixels of a part in an observation (read-only; its segmentation holds MuJoCo geom ids, -1 for the
+        background)."""
+        return self._masks(obs)[name]
 
-    def part_masks(self, obs: Observation) -> dict[str, np.ndarray]:
-        """Every named part's pixels in ``obs`` (``part_mask`` of each, in the task's order)."""
-        return {name: self.part_mask(obs, name) for name in self.spec.parts}
+    def _part_pixels(self, obs: Observation) -> dict[str, np.ndarray]:
+        # A part has one or two geoms: comparisons are 2-3 times faster than np.isin's general path.
+        seg, out = obs.segmentation, {}
+        for name in self.spec.parts:
+            first, *rest = self._part_geoms[name]
+            mask = seg == first
+            for g in rest:
+                mask |= seg == g
+            out[name] = mask
+        return out
 
     def _scene(self, obs: Observation, truth: bool) -> tuple[SceneInfo, list[Part]]:
         parts, exact = [], []
