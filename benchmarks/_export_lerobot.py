@@ -95,6 +95,35 @@ def run(source_dir: Path, work: Path, image_mode: str = "video", repeats: int = 
             "rmdata_s": best["rmdata"], "lerobot_s": best["lerobot"], "writer_s": best["writer"]}
 
 
+def run_long(source_dir: Path, work: Path, image_mode: str = "video") -> dict[str, float]:
+    """rmdata's export and LeRobot's plain loop of a long source, one turn each (a run takes a minute or more, and
+    the difference is many times the machine's noise): how each scales with the number of episodes.
+
+    LeRobot's ``save_episode`` appends each episode's video to the dataset's current video file by remuxing the
+    whole file into a new one (``concatenate_video_files``), so its cost per episode grows with the episodes
+    before it until the file reaches LeRobot's size limit (200 MB by default: thousands of short episodes).
+    rmdata's batches (``batch_seconds``) each start new files, which bounds that growth.
+    """
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: F401  (its import stays off the clocks)
+
+    work = Path(work)
+    sel = ExportSelection(Path(source_dir))
+    cfg = LeRobotExportConfig(sel, work / "rmdata", image_mode=image_mode)
+    files = selected_files(sel)
+    features = lerobot_features(load_episode(files[0]), image_mode)
+    _record([list(episode_frames(load_episode(files[0]), features))], features, work / "warmup", cfg)
+    t = time.perf_counter()
+    summary = export_lerobot(cfg)
+    rmdata_s = time.perf_counter() - t
+    t = time.perf_counter()
+    _record((episode_frames(load_episode(p), features) for p in files), features, work / "lerobot", cfg)
+    lerobot_s = time.perf_counter() - t
+    frames = summary.items
+    return {"episodes": float(summary.episodes), "frames": float(frames), "rmdata_s": rmdata_s,
+            "lerobot_s": lerobot_s, "rmdata_fps": frames / rmdata_s, "lerobot_fps": frames / lerobot_s,
+            "ratio": lerobot_s / rmdata_s}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=10)

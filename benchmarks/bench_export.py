@@ -10,6 +10,10 @@
 Target: each ratio (rmdata / floor) at least 1.0. The source is a dataset of test episodes (``--episodes``,
 ``--rounds``, 256 x 192 JPEG frames), or a dataset folder of your own with ``--source``.
 
+The LeRobot half then exports a long source (``--long``, default 400 test episodes; 0 skips it), rmdata and
+LeRobot's loop one turn each: LeRobot's own loop costs more per episode the more episodes its current video file
+holds (each ``save_episode`` remuxes that file whole to append the episode), while rmdata's batches start new files.
+
     .venv/bin/python benchmarks/bench_export.py
     .venv/bin/python benchmarks/bench_export.py --source datasets/rm65
 """
@@ -29,6 +33,7 @@ def main() -> None:
     ap.add_argument("--source", default="", help="a dataset folder (default: test episodes made here)")
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--rounds", type=int, default=6)
+    ap.add_argument("--long", type=int, default=400, help="episodes of the long LeRobot source (0: skip it)")
     args = ap.parse_args()
 
     import _export_lerobot
@@ -37,14 +42,13 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(args.source) if args.source else Path(tmp) / "dataset"
         if not args.source:
-            from rmdata.format.store import write_episode
-            from rmdata.testing.episodes import make_test_episode
-
-            for i in range(args.episodes):
-                write_episode(src, make_test_episode(args.rounds, episode_id=f"ep_{i + 1:06d}", tag=f"b{i}",
-                                                     image_format="jpeg", image_size=(256, 192), noise_images=True))
+            _test_episodes(src, args.episodes, args.rounds)
         le = _export_lerobot.run(src, Path(tmp) / "lerobot")
         ros = _export_rosbag.run(src, Path(tmp) / "rosbag")
+        long = None
+        if args.long > 0:
+            _test_episodes(Path(tmp) / "long", args.long, args.rounds)
+            long = _export_lerobot.run_long(Path(tmp) / "long", Path(tmp) / "lerobot-long")
     print(f"source: {args.source or f'{args.episodes} test episodes of {args.rounds} rounds'}")
     print(f"LeRobot v3  rmdata {le['rmdata_fps']:8.1f} frames/s   LeRobot's own loop {le['lerobot_fps']:8.1f} frames/s"
           f"   ratio {le['ratio']:.2f}  (target >= 1.0)")
@@ -52,6 +56,20 @@ def main() -> None:
           f"   ratio {le['writer_ratio']:.2f}  (what reading and crash safety cost)")
     print(f"rosbag2     rmdata {ros['rmdata_msgs_per_s']:8.1f} msgs/s     plain rosbags loop "
           f"{ros['plain_msgs_per_s']:8.1f} msgs/s     ratio {ros['ratio']:.2f}  (target >= 1.0)")
+    if long is not None:
+        print(f"LeRobot v3, {int(long['episodes'])} test episodes of {args.rounds} rounds, one turn each: rmdata "
+              f"{long['rmdata_fps']:8.1f} frames/s ({long['rmdata_s']:.1f} s)   LeRobot's own loop "
+              f"{long['lerobot_fps']:8.1f} frames/s ({long['lerobot_s']:.1f} s)   ratio {long['ratio']:.2f}  "
+              "(target >= 1.0)")
+
+
+def _test_episodes(folder: Path, episodes: int, rounds: int) -> None:
+    from rmdata.format.store import write_episode
+    from rmdata.testing.episodes import make_test_episode
+
+    for i in range(episodes):
+        write_episode(folder, make_test_episode(rounds, episode_id=f"ep_{i + 1:06d}", tag=f"b{i}",
+                                                image_format="jpeg", image_size=(256, 192), noise_images=True))
 
 
 if __name__ == "__main__":
