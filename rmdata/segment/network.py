@@ -128,6 +128,9 @@ def _rms(x: Tensor) -> Tensor:
     return (torch.linalg.vector_norm(x, dim=(-2, -1), keepdim=True) / math.sqrt(n)).clamp_min(1e-12)
 
 
+_LOG2E = 1.0 / math.log(2.0)
+
+
 def _attend_inference(fq: Tensor, fs: Tensor, m: Tensor, rows: int = 64) -> Tensor:
     """softmax(fq fs^T) m without autograd, by blocks of query rows (64: a block of exp()s, 1.3 MB at stride 8, stays
     in a 1 MB L2 cache between its exp() and its product, better than 256 rows on an AMD EPYC core).
@@ -140,17 +143,22 @@ def _attend_inference(fq: Tensor, fs: Tensor, m: Tensor, rows: int = 64) -> Tens
     it, each row is shifted by its maximum and clamped at -80 first (e^-80 ~ 2e-35 is a normal float, and no weight
     that matters), because x86 handles the subnormal floats of exp() below ~-87 several times slower. An untrained
     head's spread is ~20.
+
+    The exponentials are powers of 2 of logits in base 2 (the query side times log2(e), on the small side of the
+    product): exp2() takes about half of exp()'s time on AVX2 (0.18 against 0.34 ms for a 64 x 5120 block), and
+    e^x = 2^(x log2 e), so the weights are the same within float rounding.
     """
     spread = 2 * fq.norm(dim=-1).amax() * fs.norm(dim=-1).amax()
     safe = bool(spread < 80.0)
+    fq = fq * _LOG2E
     fs_t = fs.transpose(-1, -2)
     weights = m[..., 0]  # (B, 1, N Ts): one mask for all heads
     out = []
     for i in range(0, fq.shape[-2], rows):
         logits = fq[..., i : i + rows, :] @ fs_t
         if not safe:
-            logits.sub_(logits.amax(dim=-1, keepdim=True)).clamp_(min=-80.0)
-        e = logits.exp_()
+            logits.sub_(logits.amax(dim=-1, keepdim=True)).clamp_(min=-80.0 * _LOG2E)
+        e = logits.exp2_()
         b, h, r, t = e.shape
         # Numerator and denominator as a matrix-vector product and a row sum: a product with the two columns
         # [m, 1] takes a general matrix product's path, ~5 times slower for that shape (7.3 against 1.5 ms at
