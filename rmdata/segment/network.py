@@ -241,17 +241,26 @@ class SegmHead(nn.Module):
         low = torch.cat([self.reduce_query(q_low), _resize(prepared.low, q_low.shape[-2:])], dim=1)
         x = self.last(torch.cat([_resize(x, low.shape[-2:]), low], dim=1))
         # Centred and scaled to about unit spread, as the normalised feature maps beside it.
-        guide = (F.avg_pool2d(image, 2) - 0.5) * 4.0
+        guide = (_pool2(image) - 0.5) * 4.0
         # channels_last: oneDNN's 3x3 convolution at this size runs ~2x faster in it on CPU (1.7 -> 0.7 ms)
         fine_in = torch.cat([_resize(x, guide.shape[-2:]), guide], dim=1).contiguous(memory_format=torch.channels_last)
         x = self.fine(fine_in)
-        return _resize(self.classify(x), image.shape[-2:])
+        # Back to the plain layout before the bilinear resize, which is ~4x slower on channels_last maps on CPU
+        # (0.96 against 0.26 ms for 2 x 128 x 128 -> 256 x 256); the two logit maps are small to convert.
+        return _resize(self.classify(x).contiguous(), image.shape[-2:])
 
 
 def _means(maps: Sequence[Tensor]) -> tuple[list[Tensor], list[Tensor]]:
     """Maps (..., C, h, w) -> their mean features (..., C, 1) and the maps' own scales, for ``Correlation.embed``."""
     flat = [x.flatten(-2) for x in maps]
     return [x.mean(dim=-1, keepdim=True) for x in flat], [_rms(x) for x in flat]
+
+
+def _pool2(x: Tensor) -> Tensor:
+    """F.avg_pool2d(x, 2) (odd rows and columns dropped, as it does) as four strided sums: avg_pool2d's CPU kernel
+    takes ~3x longer on a 3-channel image (0.45 against 0.14 ms at 256 x 256); equal within float rounding."""
+    h, w = x.shape[-2] // 2 * 2, x.shape[-1] // 2 * 2
+    return (x[..., 0:h:2, 0:w:2] + x[..., 1:h:2, 0:w:2] + x[..., 0:h:2, 1:w:2] + x[..., 1:h:2, 1:w:2]) * 0.25
 
 
 def _resize(x: Tensor, size: Sequence[int]) -> Tensor:
