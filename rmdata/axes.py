@@ -102,9 +102,10 @@ def _signed(v: np.ndarray, ref: np.ndarray | None, prefer_up: bool) -> np.ndarra
     return _canonical_sign(v, prefer_up)
 
 
-def _cross(a, b) -> np.ndarray:
-    """``np.cross`` of two float64 3-vectors: the same products and differences, so the same bits, without the
-    general-shape machinery that makes each call ~10 us (a fit takes a dozen)."""
+def cross3(a, b) -> np.ndarray:
+    """a x b of two 3-vectors (arrays or sequences) in float64: the very products and differences ``np.cross``
+    computes, so the same bits, without its general-shape set-up, which costs ~20 times the arithmetic on one pair
+    (a box fit takes a dozen; the exporters build rotations per part per round)."""
     a0, a1, a2 = a.tolist() if isinstance(a, np.ndarray) else a
     b0, b1, b2 = b.tolist() if isinstance(b, np.ndarray) else b
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
@@ -114,11 +115,11 @@ def _min_area_rect_axis(centered: np.ndarray, normal: np.ndarray) -> np.ndarray:
     """Direction of the longer side of the smallest rectangle around the points projected on the plane ⟂ normal."""
     from scipy.spatial import ConvexHull, QhullError
 
-    e1 = _cross(normal, [1.0, 0.0, 0.0])
+    e1 = cross3(normal, [1.0, 0.0, 0.0])
     if np.linalg.norm(e1) < 1e-6:
-        e1 = _cross(normal, [0.0, 1.0, 0.0])
+        e1 = cross3(normal, [0.0, 1.0, 0.0])
     e1 /= np.linalg.norm(e1)
-    e2 = _cross(normal, e1)
+    e2 = cross3(normal, e1)
     xy = centered @ np.stack([e1, e2], axis=1)
     try:
         hull = xy[ConvexHull(xy).vertices]
@@ -143,7 +144,7 @@ def _rect_frame(centered: np.ndarray, normal: np.ndarray) -> np.ndarray:
     a = _min_area_rect_axis(centered, normal)
     a = a - normal * float(a @ normal)
     a /= np.linalg.norm(a)
-    return np.stack([a, _cross(normal, a), normal])
+    return np.stack([a, cross3(normal, a), normal])
 
 
 class _Box:
@@ -169,7 +170,7 @@ def _candidate_frames(centered: np.ndarray, evals: np.ndarray, evecs: np.ndarray
         # the minimum-area rectangle, which follows the faces.
         normal = UP if evals[0] / scale > ISOTROPIC_RATIO else evecs[:, 0]
         return [gravity, _rect_frame(centered, normal)]
-    pca = np.stack([evecs[:, 2], _cross(evecs[:, 0], evecs[:, 2]), evecs[:, 0]])
+    pca = np.stack([evecs[:, 2], cross3(evecs[:, 0], evecs[:, 2]), evecs[:, 0]])
     return [gravity, pca, _rect_frame(centered, evecs[:, 0])]
 
 
@@ -351,7 +352,7 @@ def _label(frame: np.ndarray, ext: np.ndarray, prior: Part | None) -> tuple[np.n
     nor = _signed(frame[order[2]], ref_n, prefer_up=True)
     nor = nor - lon * float(nor @ lon)  # exact orthogonality against rounding
     nor /= np.linalg.norm(nor)
-    return lon, _cross(lon, nor), nor, ext[order]
+    return lon, cross3(lon, nor), nor, ext[order]
 
 
 def part_from_points(name: str, points: np.ndarray, *, source: str = "points", prior: Part | None = None) -> Part:
@@ -424,7 +425,7 @@ def part_from_box(name: str, points: np.ndarray, R: np.ndarray, source: str = "m
     bi = next(k for k in rest if k != ni)
     lon = _canonical_sign(R[:, li])
     nor = _canonical_sign(R[:, ni], prefer_up=True)
-    return Part(name, R @ ((lo + hi) / 2), [ext[li], ext[bi], ext[ni]], lon, nor, _cross(lon, nor),
+    return Part(name, R @ ((lo + hi) / 2), [ext[li], ext[bi], ext[ni]], lon, nor, cross3(lon, nor),
                 n_points=len(local), source=source)
 
 

@@ -331,12 +331,12 @@ def test_subset_medians_equal_numpys_median_of_each_rows_subset():
 
 
 def test_cross_is_numpys_bit_for_bit():
-    from rmdata.axes import _cross
+    from rmdata.axes import cross3
 
     rng = np.random.default_rng(9)
     for _ in range(2000):
         a, b = rng.normal(size=3) * 10.0 ** rng.integers(-8, 8), rng.normal(size=3)
         if rng.random() < 0.2:
             b = np.array([1.0, 0.0, 0.0]) if rng.random() < 0.5 else [0.0, 1.0, 0.0]
-        assert np.array_equal(_cross(a, b), np.cross(a, b))
-        assert np.array_equal(np.signbit(_cross(a, b)), np.signbit(np.cross(a, b)))
+        assert np.array_equal(cross3(a, b), np.cross(a, b))
+        assert np.array_equal(np.signbit(cross3(a, b)), np.signbit(np.cross(a, b)))

@@ -36,6 +36,7 @@ from mcap.records import Message as McapMessage
 from mcap.records import Schema as McapSchema
 from mcap_protobuf.decoder import DecoderFactory
 
+from rmdata.axes import cross3
 from rmdata.format.schema_check import compile_schema
 from rmdata.records import (
     SCHEMA_VERSION,
@@ -81,14 +82,6 @@ def _unit_or_none(v: np.ndarray) -> np.ndarray | None:
     if not np.isfinite(n) or n < 1e-9:
         return None
     return v / n
-
-
-def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a × b of two 3-vectors: the very products and differences np.cross computes (so the same bits), without its
-    general-shape set-up, which costs ~20 times the arithmetic on one pair (rotations are built per part per round)."""
-    a0, a1, a2 = np.asarray(a, dtype=np.float64).reshape(3).tolist()
-    b0, b1, b2 = np.asarray(b, dtype=np.float64).reshape(3).tolist()
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 def rotation_xy(x_axis: np.ndarray, y_hint: np.ndarray) -> np.ndarray:
