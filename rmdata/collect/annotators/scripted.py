@@ -17,7 +17,7 @@ import numpy as np
 from rmdata.axes import direction_angle_deg
 from rmdata.collect.annotators.base import RoundContext
 from rmdata.instruction import plan_from_instruction
-from rmdata.reasoning import hint_kind, stated_parts
+from rmdata.reasoning import hint_kind, stated_parts, vec_text
 
 GENERIC_SHARE = 0.2  # of the confirmations, the share said as the paper's generic "We are doing good, continue."
 MISREAD = 0.015  # m: a stated centre or height this far from the table's is a misreading worth a hint
@@ -140,9 +140,8 @@ class ScriptedAnnotator:
                 return (f"That is too low: you read the {name}'s centre at z = {stated[2]:.3f}, the table gives "
                         f"z = {part.center[2]:.3f}, {abs(off[2]) * 100:.1f} cm higher.")
             if direction_angle_deg(axis, part.longitudinal, signed=False) > MISREAD_AXIS_DEG:
-                return (f"Turn the fingers: the {name}'s longitudinal axis is "
-                        f"[{', '.join(f'{x:.3f}' for x in part.longitudinal)}], not the one you used; the gripper's "
-                        "lateral axis must be perpendicular to it.")
+                return (f"Turn the fingers: the {name}'s longitudinal axis is {vec_text(part.longitudinal)}, not "
+                        "the one you used; the gripper's lateral axis must be perpendicular to it.")
         a = ctx.action
         part = table.get(main) if main else None
         # Closing a drawer starts with a fist, closed on purpose far from the handle.

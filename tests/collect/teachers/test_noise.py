@@ -133,6 +133,16 @@ def test_the_annotator_names_each_mistake(kind):
     assert hint_kind(hint) == MISTAKE_HINT[made], hint
 
 
+def test_a_hint_prints_vectors_as_the_table_does_with_no_negative_zero():
+    c, s = np.cos(0.4), np.sin(0.4)
+    carrot = Part("carrot", [0.05, 0.1, 0.015], [0.11, 0.03, 0.03], [c, s, -0.0], [0, 0, 1], [s, -c, 0])
+    sc = scene([carrot, CARROT_PARTS[1]])
+    text, made = one_turn(CARROT, sc, "wrong_axis")
+    hint = ScriptedAnnotator().hint(_ctx(sc, text, "carrot"))
+    assert made == "wrong_axis" and hint_kind(hint) == MISTAKE_HINT[made]
+    assert f"longitudinal axis is [{c:.3f}, {s:.3f}, 0.000]," in hint and "-0.000" not in hint
+
+
 def test_an_honest_turn_gets_no_misreading_hint():
     sc = scene(CARROT_PARTS)
     text, _ = one_turn(CARROT, sc)
