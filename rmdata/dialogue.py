@@ -5,6 +5,11 @@ turn's reasoning, so that the kept dialogue reads as the model's own self-talk: 
 \n<reasoning></think><answer>ACTION: ...</answer>``. The hint goes *inside* ``<think>``, as its first line, so that
 every folded turn keeps the base prompt's ``<think>...</think><answer>...</answer>`` format. The unfolded dialogue is
 kept beside it.
+
+A teacher that read the hint often quotes it back ('The hint says: "Move over the cube first." I ...'). Folded, that
+quote would repeat the line just above it and speak of a hint the dialogue no longer holds, which a model trained on
+it learns to imitate; so folding drops a sentence that is only such a quote of the hint (a short lead-in, then the
+hint verbatim in quotes) and keeps the reasoning after it.
 """
 
 from __future__ import annotations
@@ -16,20 +21,42 @@ from rmdata.errors import RmdataError
 from rmdata.records import IMAGE_MARKER, Message
 
 _THINK_OPEN = re.compile(r"\s*<think>")
+_QUOTES = "\"\u201c\u201d'"
+_LEAD_IN = r"[^\n.!?\"\u201c\u201d]{0,60}?"  # "The hint says:", "You said", "The user says": a clause, no sentence end
+
+
+def _drop_quote(hint: str, text: str) -> str:
+    """``text`` less the sentences that are a lead-in and ``hint`` in quotes, nothing else (the sentences after it
+    on the same line are kept; a quote inside a longer sentence stays). Whitespace in the quote may differ."""
+    words = [re.escape(w) for w in hint.split()]
+    if not words:
+        return text
+    spaced = r"\s+".join(words)
+    quote = rf"[{_QUOTES}]\s*{spaced}\s*[{_QUOTES}]"
+    # ...and the sentence ends there: a line end, the end, or a new sentence (a capital) after it.
+    sentence = re.compile(rf"(?:(?<=\n)|(?<=[.!?] )|\A){_LEAD_IN}:?\s*{quote}[.!?]?(?: +(?=[A-Z<])|[ \t]*(?=\n)|\Z)")
+    out, at = [], 0
+    for m in sentence.finditer(text):
+        end = m.end()
+        if (m.start() == 0 or text[m.start() - 1] == "\n") and text.startswith("\n", end):
+            end += 1  # the quote was the whole line: the line goes with it
+        out.append(text[at:m.start()])
+        at = end
+    return "".join(out) + text[at:]
 
 
 def fold_into(hint: str, answer: str) -> str:
     """``answer`` with ``hint`` as the first line of its reasoning: right after its opening ``<think>`` (leading
     blanks before the tag are dropped), or, for an answer that does not open with ``<think>`` (a teacher that broke
-    the format), before the whole text.
+    the format), before the whole text. A sentence of the answer that only quotes the hint is dropped (see above).
 
     >>> fold_into("Too low.", "<think>\nRaise it.</think>\n<answer>ACTION: ...</answer>")
     '<think>\nToo low.\nRaise it.</think>\n<answer>ACTION: ...</answer>'
     """
     m = _THINK_OPEN.match(answer)
     if not m:
-        return f"{hint}\n{answer}"
-    rest = answer[m.end():]
+        return f"{hint}\n{_drop_quote(hint, answer)}"
+    rest = _drop_quote(hint, answer[m.end():])
     return f"<think>\n{hint}\n{rest[1:] if rest.startswith(chr(10)) else rest}"
 
 

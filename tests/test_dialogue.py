@@ -155,3 +155,24 @@ def test_hint_is_used_once_even_with_consecutive_assistant_turns():
 ])
 def test_the_hint_becomes_the_first_line_of_the_reasoning(answer, expected):
     assert fold_into("H.", answer) == expected
+
+
+def test_a_quote_of_the_hint_is_dropped_when_it_is_folded():
+    """Folded, 'The hint says: "..."' would repeat the line above it and speak of a hint no longer there."""
+    hint = "That is too low: you read the can's centre at z = 0.030, the table gives z = 0.060."
+    answer = ('<think>\nScene analysis: lift the can.\nThe hint says: "' + hint + '" I re-read the heights.\n'
+              "Done.</think>\n<answer>ACTION: np.array([0, 0, 0.1, 0, 0, -1, 0, 1, 0, 0])</answer>")
+    folded = fold_into(hint, answer)
+    assert folded == ("<think>\n" + hint + "\nScene analysis: lift the can.\nI re-read the heights.\nDone.</think>\n"
+                      "<answer>ACTION: np.array([0, 0, 0.1, 0, 0, -1, 0, 1, 0, 0])</answer>")
+    assert folded.count(hint) == 1 and "hint" not in folded.lower()
+    # other lead-ins and quote marks, blanks that differ, the quote alone on its line
+    said = "<think>You said \u201cGo  left.\u201d Then I go.\nThe user says: 'Go left.'\nOk.</think><answer>A</answer>"
+    assert fold_into("Go left.", said) == "<think>\nGo left.\nThen I go.\nOk.</think><answer>A</answer>"
+
+
+def test_a_quote_inside_a_longer_sentence_and_other_quotes_stay():
+    kept = '<think>I read "Go left." as a move. The table says "cube".</think><answer>A</answer>'
+    assert fold_into("Go left.", kept) == "<think>\nGo left.\n" + kept[len("<think>"):]
+    other = '<think>The hint says: "Go right." I go.</think><answer>A</answer>'  # not this round's hint
+    assert fold_into("Go left.", other) == "<think>\nGo left.\n" + other[len("<think>"):]

@@ -29,6 +29,8 @@ listed and skipped. The thresholds are ``AuditConfig`` fields. The checks, by ke
 - ``praise_after_mistake``: mistakes answered by generic praise. Threshold 0. ``unhinted_mistakes``: by no hint. INFO.
 - ``hint_taken_up``: share of hinted rounds whose answer (as collected, before folding) quotes the hint or speaks of
   it (``audit_text.takes_up_hint``): the teacher read it. Threshold ≥ 90 %.
+- ``hint_echo``: folded turns that, past the hint opening their reasoning, quote it again or speak of a hint
+  (``audit_text.echoes_hint``): self-talk about a hint the folded dialogue no longer holds. Threshold 0.
 - ``repeat_after_failure``: unreached rounds followed by the same ACTION (1 mm, same gripper). Threshold 0.
 - ``templates``: the reasoning of every folded assistant turn cut into sentences, numbers as ``#`` and vectors as
   ``[#]``: distinct templates per sentence, and how many templates make up half of all sentences. WARN when the
@@ -52,7 +54,14 @@ import numpy as np
 
 from rmdata.axes import direction_angle_deg
 from rmdata.errors import ConfigError, EpisodeFormatError
-from rmdata.format.audit_text import format_problem, reasoning_of, refers_to_image, sentence_templates, takes_up_hint
+from rmdata.format.audit_text import (
+    echoes_hint,
+    format_problem,
+    reasoning_of,
+    refers_to_image,
+    sentence_templates,
+    takes_up_hint,
+)
 from rmdata.reasoning import GENERIC_KINDS, MISTAKE_HINT, hint_kind
 from rmdata.records import Episode, GoalPose, Part, Round
 from rmdata.representation import AXIS, Representation, get_representation, stated_target_in
@@ -92,6 +101,7 @@ class AuditConfig:
     size_jump_max_share: float = 0.05
     generic_hint_max_share: float = 0.20
     hint_taken_up_min_share: float = 0.90
+    hint_echo_max: int = 0
     mistake_named_min_share: float = 0.90
     praise_after_mistake_max: int = 0
     repeat_position_m: float = 0.001
@@ -273,13 +283,18 @@ class _Tally:
     def _turns(self, ep: Episode, name: str) -> None:
         for k, idx, why in _format_violations(ep):
             self.flag("format_bad", f"{name} turn {k}" + (f" (round {idx})" if idx is not None else "") + f": {why}")
-        for m in ep.folded:
-            if m.role != "assistant":
-                continue
+        turns = [m for m in ep.folded if m.role == "assistant"]
+        for m in turns:
             self.n["turns"] += 1
             reasoning = reasoning_of(m.text)
             self.templates.update(sentence_templates(reasoning))
             self.n["image_turns"] += refers_to_image(reasoning)
+        # One assistant turn per round, in order; a round's hint (if any) opens the turn that answers it.
+        for r, m in zip(ep.rounds, turns if len(turns) == len(ep.rounds) else (), strict=False):
+            if r.hint and r.hint.strip():
+                self.n["folded_hints"] += 1
+                if echoes_hint(m.text, r.hint):
+                    self.flag("hint_echo", f"{name} round {r.index}: {r.hint!r}")
 
     def _round(self, r: Round, where: str, rep: Representation = AXIS) -> None:
         cfg, a = self.cfg, r.action
@@ -454,6 +469,8 @@ def _rows(t: _Tally, files: int, unreadable: list[FileProblem]) -> list[CheckRow
         *_mistake_rows(t),
         _share_row(t, "hint_taken_up", "hinted turns that take up the hint", n["hinted"] - n["hint_ignored"],
                    n["hinted"], at_least=cfg.hint_taken_up_min_share, why_na="no hints", flag="hint_ignored"),
+        _count_row(t, "hint_echo", "folded turns that quote or speak of their hint again", "hint_echo",
+                   n["folded_hints"], "folded hints", cfg.hint_echo_max, "no folded hints"),
         _count_row(t, "repeat_after_failure", "same ACTION after a failed one", "repeat", n["failures"],
                    "unreached rounds", cfg.repeat_max, "no unreached round is followed by another"),
         _template_row(t),

@@ -57,4 +57,14 @@ def takes_up_hint(answer: str, hint: str) -> bool:
     return " ".join(hint.split()) in " ".join(reasoning.split()) or bool(_HINT_REPLY_RE.search(reasoning))
 
 
-__all__ = ["format_problem", "reasoning_of", "refers_to_image", "sentence_templates", "takes_up_hint"]
+def echoes_hint(folded: str, hint: str) -> bool:
+    """Whether a folded assistant turn, past the hint that opens its reasoning, still quotes that hint or speaks of
+    a hint: after folding no hint is left in the dialogue for it to refer to, so the self-talk reads false."""
+    reasoning = " ".join(reasoning_of(folded).split())
+    hint = " ".join(hint.split())
+    rest = reasoning[len(hint):] if reasoning.startswith(hint) else reasoning.replace(hint, "", 1)
+    return hint in rest or bool(_HINT_REPLY_RE.search(rest))
+
+
+__all__ = ["echoes_hint", "format_problem", "reasoning_of", "refers_to_image", "sentence_templates",
+           "takes_up_hint"]

@@ -38,7 +38,7 @@ ACROSS_HANDLE = [S, -S, 0.0]  # perpendicular to make_scene's handle, whose long
 ALONG_HANDLE = [S, S, 0.0]
 CHECKS = ["files", "format", "target", "below_table", "grasp_axis", "standalone", "axis_jumps", "size_jumps",
           "generic_hints", "mistake_named", "praise_after_mistake", "unhinted_mistakes", "hint_taken_up",
-          "repeat_after_failure", "templates", "image_mentions"]
+          "hint_echo", "repeat_after_failure", "templates", "image_mentions"]
 
 
 def answer(action: GoalPose, stated_position=None, hint: str | None = None) -> str:
@@ -197,6 +197,13 @@ def _hint_ignored(ep):
     return with_round(ep, 1, assistant_text=answer(ep.rounds[1].action))  # the same answer, as if unhinted
 
 
+def _hint_echoed(ep):
+    # The quote inside a longer sentence survives folding, so the folded turn speaks of a hint it no longer has.
+    r = ep.rounds[1]
+    text = answer(r.action).replace("Scene analysis:", f'I take "{r.hint}" as my cue. Scene analysis:')
+    return with_round(ep, 1, assistant_text=text)
+
+
 def _repeat_after_unreachable(ep):
     ep = with_round(ep, 1, outcome=replace(ep.rounds[1].outcome, status="unreachable", success=False))
     return with_round(ep, 2, action=ep.rounds[1].action)
@@ -215,6 +222,7 @@ def _repeat_after_unreachable(ep):
     (_praise_after_mistake, {"mistake_named", "praise_after_mistake", "generic_hints"}),
     (_repeat_after_unreachable, {"repeat_after_failure"}),
     (_hint_ignored, {"hint_taken_up"}),
+    (_hint_echoed, {"hint_echo"}),
 ], ids=lambda x: getattr(x, "__name__", "")[1:] if callable(x) else "")
 def test_each_check_flags_its_violation(tmp_path, make, expected):
     report = audit(dataset(tmp_path, clean_episode(), make(clean_episode())))
@@ -290,9 +298,9 @@ def test_the_templates_warn_when_few_cover_most_sentences(tmp_path):
     report = audit(dataset(tmp_path, clean_episode()), template_min_sentences=10)
     t = report.check("templates")
     assert t.verdict == WARN and t.measured == 1.0
-    # Three sentences in each of four turns, plus the one hint folded in and its quote in the answer; the target
-    # lines differ only in the gripper word.
-    assert t.counts["sentences"] == 14 and t.counts["templates"] == 6 and t.counts["half_cover"] == 2
+    # Three sentences in each of four turns, plus the one hint folded in (folding drops the answer's quote of it);
+    # the target lines differ only in the gripper word.
+    assert t.counts["sentences"] == 13 and t.counts["templates"] == 5 and t.counts["half_cover"] == 2
 
 
 def test_text_helpers():

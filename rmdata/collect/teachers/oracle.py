@@ -347,7 +347,7 @@ class _Solver:
                 # Asked again after saying so, or told it is misplaced: the task disagrees, so it is not placed
                 # well enough. Picking it up again and placing it more precisely is the way on.
                 why = ("I said the task was complete and it is not" if self.turn.claimed_done
-                       else "the hint says it is not where it should be")
+                       else "it is not where it should be")
                 self.say(f"The {src.name} lies {off * 100:.1f} cm from the centre of {release.what}, and {why}: I "
                          f"pick the {src.name} up again and {REPLACE_CLAIM}.")
             if holding:
