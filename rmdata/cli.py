@@ -238,7 +238,7 @@ def _export(args: argparse.Namespace) -> int:
     sel = ExportSelection(source=path, tasks=tuple(t.strip() for t in (args.tasks or "").split(",")),
                           success_only=not args.all)
     req = ExportRequest(target=args.to, selection=sel, out=Path(args.out), image_mode=args.image_mode,
-                        repo_id=args.repo_id, samples=args.samples, max_images=args.max_images,
+                        repo_id=args.repo_id, writers=args.writers, samples=args.samples, max_images=args.max_images,
                         mask_mistakes=args.mask_mistakes, overwrite=args.overwrite,
                         progress=not args.no_progress and sys.stderr.isatty(), representation=args.representation)
     summary = run_export(req)
@@ -444,6 +444,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--image-mode", choices=("video", "images"), default="video",
                    help="lerobot: camera frames as video (default) or PNG images")
     e.add_argument("--repo-id", default="rmdata/episodes", help="lerobot: the dataset's repo id (default %(default)s)")
+    e.add_argument("--writers", type=int, default=None, metavar="N",
+                   help="lerobot: processes writing a new export (default: one per core, up to 4, each with at "
+                        "least 16 episode files; 1: this process alone). Appends to an export use one")
     e.add_argument("--samples", choices=("dialogue", "round"), default="dialogue",
                    help="sft: one sample per episode (loss on every answer) or per round (the history up to it, "
                         "loss on its answer)")

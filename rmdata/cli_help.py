@@ -55,7 +55,8 @@ Export a dataset folder's episodes (read back through the store, validated on re
 
   lerobot       a LeRobot v3 dataset (LeRobot's own writer): one frame per round, observation.state and action
                 (10-d: position, longitudinal, binormal, gripper), the round's texts as string columns, episode
-                metadata in meta/rmdata_episodes.jsonl. Incremental: a rerun adds only new episodes.
+                metadata in meta/rmdata_episodes.jsonl. Incremental: a rerun adds only new episodes. A new
+                export of many files is written by one process per core (--writers), joined at the end.
                   LeRobotDataset("rmdata/episodes", root=OUT)
   rosbag2       ROS 2 bags (MCAP storage, zstd; Humble types), one per episode
   rosbag1       ROS 1 bags (LZ4; Noetic types), one per episode

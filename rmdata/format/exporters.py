@@ -28,6 +28,7 @@ class ExportRequest:
     selection: ExportSelection
     out: Path
     image_mode: str = "video"  # lerobot: "video" or "images"
+    writers: int | None = None  # lerobot: writer processes of a new export (None: one per core, for enough files)
     repo_id: str = "rmdata/episodes"  # lerobot
     samples: str = "dialogue"  # sft: "dialogue" or "round"
     max_images: int | None = None  # sft
@@ -49,7 +50,8 @@ def run_export(req: ExportRequest) -> ExportSummary:
         from rmdata.format.lerobot_export import LeRobotExportConfig, export_lerobot
 
         summary = export_lerobot(LeRobotExportConfig(selection=req.selection, out=out, repo_id=req.repo_id,
-                                                     image_mode=req.image_mode, progress=req.progress))
+                                                     image_mode=req.image_mode, progress=req.progress,
+                                                     writers=req.writers))
     elif req.target in ("rosbag2", "rosbag1"):
         from rmdata.format.rosbag_export import RosbagExportConfig, export_rosbag
 

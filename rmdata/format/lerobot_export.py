@@ -51,6 +51,10 @@ file. Episode files are read, checked and decoded one episode ahead in a thread 
 encodes the one before; a file that fails to load or check is found before any of its frames is written: the batch's
 earlier episodes are committed, then the error raised. An error inside LeRobot drops the batch.
 
+The staging, journal, commit and recovery live in ``lerobot_staging``. A new export of many files is written by
+several processes at once, each an export of this kind into a part folder, joined by LeRobot's ``aggregate_datasets``
+and published as one batch (``lerobot_parts``, ``writers``); appends to an export that holds episodes use one.
+
 ``RMDATA_TEST_LEROBOT_PAUSE`` is a test-only hook: ``<point>[:<n>]``, point ``frame`` (after the first frame of a
 batch's second or later episode), ``commit`` (all files but info.json and stats.json published) or ``side``
 (committed, side file not written): the export prints ``paused at <point>`` and sleeps there, in the first batch that
@@ -67,22 +71,19 @@ pixels high: video mode refuses images under ``MIN_VIDEO_SIZE`` with a ConfigErr
 from __future__ import annotations
 
 import contextlib
-import fcntl
-import filecmp
-import json
 import os
 import queue
-import re
 import shutil
 import threading
 import time
-from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from rmdata.errors import ConfigError, RmdataError
-from rmdata.format.durable import fsync_path, write_text_atomic
+from rmdata.format import lerobot_parts
 from rmdata.format.export import (
     ExportSelection,
     ExportSummary,
@@ -99,17 +100,28 @@ from rmdata.format.lerobot_frames import (
     first_image,
     lerobot_features,
 )
+from rmdata.format.lerobot_staging import (
+    EPISODES_DIR,
+    INFO,
+    SIDE_FILE,
+    STAGING,
+    STATS,
+    TASKS,
+    TEST_PAUSE_ENV,
+    check_out,
+    index_key,
+    locked,
+    pause,
+    publish,
+    read_side_file,
+    recover,
+    side_line,
+)
 from rmdata.records import Episode
 
 if TYPE_CHECKING:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-SIDE_FILE = "meta/rmdata_episodes.jsonl"
-INFO, STATS, TASKS = "meta/info.json", "meta/stats.json", "meta/tasks.parquet"
-EPISODES_DIR = "meta/episodes"
-STAGING = ".rmdata_staging"
-JOURNAL, BEFORE = "journal.json", "before"
-TEST_PAUSE_ENV = "RMDATA_TEST_LEROBOT_PAUSE"
 VIDEO_BACKEND = "pyav"  # torchcodec's wheel needs system FFmpeg libraries; pyav ships its own
 # LeRobot's streaming encoder drops a frame (a warning, nothing more) when its queue stays full for 0.1 s: made for
 # live cameras, where a late frame is worthless. An export must keep every frame, and it holds the episode decoded
@@ -134,6 +146,9 @@ class LeRobotExportConfig:
         set, and at the end. A kill loses at most the batch being written: by default the last ~30 s of work. The
         bound is time rather than a count because a commit's cost is fixed (~0.2 s for a reopened writer): batches of
         30 s keep it under 1 %, where batches of 16 short episodes (~1.6 s) cost 8-10 % of the export.
+    writers: processes writing a new export in parallel (``lerobot_parts``); None: one per core, up to 4, each with
+        at least 16 episode files; 1 writes in this process. An export that holds episodes already is appended to by
+        one writer.
     """
 
     selection: ExportSelection
@@ -144,123 +159,7 @@ class LeRobotExportConfig:
     progress: bool = False
     batch_episodes: int | None = None
     batch_seconds: float = 30.0
-
-
-# ------------------------------------------------------------------------------------------------ frames
-def side_line(src: SourceEpisode, index: int) -> dict[str, Any]:
-    """The side file's entry of ``src`` as LeRobot episode ``index``."""
-    return {"episode_index": index, "source_id": src.source_id, "source_file": src.path.name,
-            "frames": len(src.episode.rounds), **src.episode.meta.to_dict()}
-
-
-# ------------------------------------------------------------------------------------------------ files
-def read_side_file(out: Path) -> list[dict[str, Any]]:
-    """The side file's entries (none when there is no side file yet)."""
-    path = Path(out) / SIDE_FILE
-    if not path.exists():
-        return []
-    try:
-        return [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
-    except json.JSONDecodeError as e:
-        raise ConfigError(f"{path} is not the rmdata side file of a LeRobot export: {e}") from None
-
-
-def _write_side_file(out: Path, lines: list[dict[str, Any]]) -> None:
-    (out / SIDE_FILE).parent.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(out / SIDE_FILE, "".join(json.dumps(x, ensure_ascii=False) + "\n" for x in lines))
-
-
-def _total_episodes(out: Path) -> int:
-    # info.json is LeRobot's commit record; read without importing LeRobot (~10 s) so that recovery stays cheap.
-    path = out / INFO
-    if not path.exists():
-        return 0
-    try:
-        return int(json.loads(path.read_text(encoding="utf-8"))["total_episodes"])
-    except (ValueError, KeyError, TypeError) as e:
-        raise ConfigError(f"{path} is not a LeRobot info.json: {e}") from None
-
-
-def _index_key(path: Path) -> tuple[int, ...]:
-    return tuple(int(n) for n in re.findall(r"\d+", path.relative_to(path.parents[1]).as_posix()))
-
-
-def _check_out(out: Path) -> None:
-    """Refuse an output folder that is neither new/empty nor this export's (side file or staging folder)."""
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"{out} is a file; the LeRobot export needs a folder")
-    if not out.is_dir() or not any(out.iterdir()) or (out / SIDE_FILE).exists() or (out / STAGING).exists():
-        return
-    if (out / INFO).exists():
-        raise ConfigError(f"{out} is a LeRobot dataset that rmdata did not export (it has no {SIDE_FILE}); "
-                          "pick a new or empty output folder")
-    raise ConfigError(f"{out} exists, is not empty and is not a LeRobot export; pick a new or empty output folder")
-
-
-@contextlib.contextmanager
-def _locked(out: Path) -> Iterator[None]:
-    # An flock on the folder itself: released by the kernel when the holder dies, and it leaves no file behind.
-    fd = os.open(out, os.O_RDONLY)
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise ConfigError(f"another export is writing into {out}") from None
-        yield
-    finally:
-        os.close(fd)
-
-
-def recover(out: Path) -> list[dict[str, Any]]:
-    """Finish or undo what a killed export left in ``out`` (see the module docstring); return the side file's lines.
-
-    Idempotent: a recovery killed half-way is completed by the next one. Raises ConfigError when LeRobot's episode
-    count and the side file disagree in a way no journal explains.
-    """
-    lines = read_side_file(out)
-    staging = out / STAGING
-    journal_path = staging / JOURNAL
-    total = _total_episodes(out)
-    if journal_path.exists():
-        journal = json.loads(journal_path.read_text(encoding="utf-8"))
-        # "episode_index"/"line": a journal of the per-episode commits of rmdata before batches
-        first = int(journal.get("first", journal.get("episode_index", -1)))
-        staged = journal["lines"] if "lines" in journal else [journal["line"]]
-        end = first + len(staged)
-        if total == end and len(lines) == first:  # committed, the side file not written yet
-            if (staging / STATS).exists():  # killed between info.json and stats.json
-                _move(staging / STATS, out / STATS)
-            lines.extend(staged)
-            _write_side_file(out, lines)
-        elif total == first and len(lines) == first:  # not committed: undo what was published
-            for rel in journal["adds"]:
-                (out / rel).unlink(missing_ok=True)
-            for rel in (STATS, TASKS):
-                backup = staging / BEFORE / Path(rel).name
-                if backup.exists():
-                    os.replace(backup, out / rel)
-                elif rel not in journal["before"]:
-                    (out / rel).unlink(missing_ok=True)
-        elif not (total == len(lines) == end):
-            raise ConfigError(f"{out}: LeRobot holds {total} episodes, {SIDE_FILE} {len(lines)}, and the staged "
-                              f"batch is episodes {first} to {end - 1}; the folder was changed by something else "
-                              "than this export")
-    if staging.exists():
-        shutil.rmtree(staging)
-    if total != len(lines):
-        raise ConfigError(f"{out}: LeRobot holds {total} episodes but {SIDE_FILE} lists {len(lines)}; the folder was "
-                          "changed by something else than this export")
-    return lines
-
-
-def _pause(point: str, first: int) -> None:
-    """Test-only (``RMDATA_TEST_LEROBOT_PAUSE=<point>[:<n>]``): wait at ``point`` of a batch starting at LeRobot
-    episode ``first`` >= n (default 1: any batch but LeRobot's first), to be killed there."""
-    want, _, at = os.environ.get(TEST_PAUSE_ENV, "").partition(":")
-    if want == point and first >= int(at or 1):
-        print(f"paused at {point}", flush=True)
-        while True:
-            time.sleep(60)
+    writers: int | None = None
 
 
 # ------------------------------------------------------------------------------------------------ writing
@@ -293,7 +192,7 @@ def _open_staging(cfg: LeRobotExportConfig, out: Path, features: dict[str, dict]
         return LeRobotDataset.create(cfg.repo_id, cfg.fps, features, root=staging, use_videos=video,
                                      video_backend=VIDEO_BACKEND, streaming_encoding=video,
                                      encoder_queue_maxsize=ENCODER_QUEUE)
-    last = max(out.glob(f"{EPISODES_DIR}/*/*.parquet"), key=_index_key)
+    last = max(out.glob(f"{EPISODES_DIR}/*/*.parquet"), key=index_key)
     for src in (out / INFO, out / STATS, out / TASKS, last):
         dst = staging / src.relative_to(out)
         dst.parent.mkdir(parents=True, exist_ok=True)
@@ -327,7 +226,7 @@ class _Batch:
             for i, frame in enumerate(frames):
                 self.ds.add_frame(frame)
                 if i == 0 and self.sources:  # in the middle of the batch: an episode of it is saved already
-                    _pause("frame", self.first)
+                    pause("frame", self.first)
             self.ds.save_episode()
         dropped = _dropped_frames(self.ds)
         if dropped:
@@ -341,12 +240,12 @@ class _Batch:
                 or time.monotonic() - self.opened >= self.cfg.batch_seconds)
 
     def commit(self, lines: list[dict[str, Any]]) -> None:
-        """Finalize the staging dataset and publish its episodes into ``out`` (see ``_publish``)."""
+        """Finalize the staging dataset and publish its episodes into ``out`` (see ``publish``)."""
         self.ds.finalize()  # if it fails, the staging folder has no journal yet: the next recovery drops it
-        _publish(self.out, self.sources, self.first, lines)
+        publish(self.out, [side_line(src, self.first + i) for i, src in enumerate(self.sources)], self.first, lines)
 
     def abandon(self) -> None:
-        """Drop the batch: nothing of it reached ``out`` yet (called only before ``_publish``)."""
+        """Drop the batch: nothing of it reached ``out`` yet (called only before ``publish``)."""
         with contextlib.suppress(Exception):
             self.ds.clear_episode_buffer()  # stops the streaming encoder's threads
             self.ds.finalize()
@@ -360,48 +259,6 @@ def _dropped_frames(ds: LeRobotDataset) -> dict[str, int]:
     encoder = getattr(getattr(ds, "writer", None), "_streaming_encoder", None)
     counts = getattr(encoder, "_dropped_frames", None) or {}
     return {key: n for key, n in counts.items() if n}
-
-
-def _publish(out: Path, sources: Sequence[SourceEpisode], first: int, lines: list[dict[str, Any]]) -> None:
-    """Move the staged batch's files into ``out``, info.json last, then record its episodes in the side file."""
-    staging = out / STAGING
-    seeded = {Path(INFO), Path(STATS), Path(TASKS)}
-    new = sorted(p.relative_to(staging) for p in staging.rglob("*") if p.is_file())
-    # Files before the metadata that points at them, so that no published row names a file not there yet.
-    adds = sorted((p for p in new if p not in seeded and not (out / p).exists()),
-                  key=lambda p: (p.parts[0] == "meta", p))
-    for p in new:
-        if p not in seeded and p not in adds and not filecmp.cmp(staging / p, out / p, shallow=False):
-            raise RmdataError(f"LeRobot rewrote {p} of an earlier episode; this export cannot append safely")
-    replaces = [p for p in (Path(TASKS), Path(STATS)) if (staging / p).exists()]
-    (staging / BEFORE).mkdir()
-    before = []
-    for p in replaces:
-        if (out / p).exists():  # a hard link keeps the old content once the new file is renamed over it
-            os.link(out / p, staging / BEFORE / p.name)
-            before.append(p.as_posix())
-    staged = [side_line(src, first + i) for i, src in enumerate(sources)]
-    write_text_atomic(staging / JOURNAL, json.dumps({"first": first, "lines": staged, "before": before,
-                                                  "adds": [p.as_posix() for p in adds]}, ensure_ascii=False))
-    for p in [*adds, *replaces]:
-        if p != Path(STATS):
-            _move(staging / p, out / p)
-    _pause("commit", first)
-    _move(staging / INFO, out / INFO)
-    # stats.json after the commit: renamed before it, the stats would count episodes LeRobot does not hold yet
-    if Path(STATS) in replaces:
-        _move(staging / STATS, out / STATS)
-    _pause("side", first)
-    lines.extend(staged)
-    _write_side_file(out, lines)
-    shutil.rmtree(staging)
-
-
-def _move(src: Path, dst: Path) -> None:
-    fsync_path(src)
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    os.replace(src, dst)
-    fsync_path(dst.parent)
 
 
 def export_lerobot(cfg: LeRobotExportConfig) -> ExportSummary:
@@ -422,9 +279,11 @@ def export_lerobot(cfg: LeRobotExportConfig) -> ExportSummary:
         raise ConfigError(f"batch_episodes must be a positive whole number or None, not {cfg.batch_episodes!r}")
     if not isinstance(cfg.batch_seconds, (int, float)) or not cfg.batch_seconds >= 0:
         raise ConfigError(f"batch_seconds must be a number of seconds >= 0, not {cfg.batch_seconds!r}")
+    if cfg.writers is not None and (not isinstance(cfg.writers, int) or cfg.writers < 1):
+        raise ConfigError(f"writers must be a positive whole number or None, not {cfg.writers!r}")
     files = selected_files(cfg.selection)
     out = Path(cfg.out)
-    _check_out(out)
+    check_out(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
@@ -432,40 +291,68 @@ def export_lerobot(cfg: LeRobotExportConfig) -> ExportSummary:
     os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1 prints a banner per video otherwise; errors only
     summary = ExportSummary(target="lerobot", out=out, extra={"image_mode": cfg.image_mode, "repo_id": cfg.repo_id})
     start = time.perf_counter()
-    with _locked(out), progress_bar(cfg.progress) as bar:
+
+    def report(kind: str, n: int) -> None:
+        if kind == "episode":
+            summary.episodes += 1
+            summary.items += n
+            return
+        summary.skipped += n  # one mark per file, so that the bar moves over episodes the filters drop too
+        bar.update(task, advance=1, rate=f"{summary.items / max(time.perf_counter() - start, 1e-9):.1f} frames/s")
+
+    with locked(out):
         lines = recover(out)
-        task = bar.add_task("lerobot", total=len(files), rate="")
-        batch: _Batch | None = None
-        items = _prefetched(cfg, out, files, {x["source_id"] for x in lines}, bool(lines))
-        try:
-            for kind, value in items:
-                if kind == "file":  # one mark per file, so that the bar moves over episodes the filters drop too
-                    summary.skipped += value
-                    rate = summary.items / max(time.perf_counter() - start, 1e-9)
-                    bar.update(task, advance=1, rate=f"{rate:.1f} frames/s")
-                    continue
-                if kind == "episode":
-                    src, features, frames = value
-                    batch = batch or _Batch(cfg, out, features, len(lines))
-                    batch.write(src, frames)
-                    summary.episodes += 1
-                    summary.items += len(frames)
-                # Commit a full batch, at the end, and before a bad file's error (it was found before any of its
-                # frames was written: the episodes finished before it stay).
-                if batch is not None and (kind != "episode" or batch.full()):
-                    batch, done = None, batch  # from here on a failure is the journal's to reconcile
-                    done.commit(lines)
-                if kind == "error":
-                    raise value
-        except BaseException:
-            if batch is not None:
-                batch.abandon()
-            raise
-        finally:
-            items.close()
+        plan = lerobot_parts.prepare(out, files, len(lines), cfg.writers)
+        # The writers are forked before the progress bar's thread starts: a fork copies no other thread.
+        writers = lerobot_parts.start(plan, out, partial(_write_part, cfg)) if plan else None
+        with progress_bar(cfg.progress) as bar:
+            task = bar.add_task("lerobot", total=len(files), rate="")
+            if plan is not None and writers is not None:
+                lerobot_parts.finish(plan, writers, out, cfg.repo_id, lines, report)
+            if plan is None or not plan.resume:
+                _write(cfg, out, files, lines, report)
         summary.extra.update(total_episodes=len(lines), total_frames=sum(int(x["frames"]) for x in lines))
     summary.seconds = time.perf_counter() - start
     return summary
+
+
+def _write_part(cfg: LeRobotExportConfig, files: list[Path], part: Path, report: lerobot_parts.Report) -> None:
+    """One parallel writer's export of ``files`` into its part folder (an export of its own: see ``lerobot_parts``)."""
+    part.mkdir(parents=True, exist_ok=True)
+    with locked(part):
+        lines = recover(part)
+        _write(replace(cfg, out=part, progress=False), part, files, lines, report)
+
+
+def _write(cfg: LeRobotExportConfig, out: Path, files: list[Path], lines: list[dict[str, Any]],
+           report: lerobot_parts.Report) -> None:
+    """Write the episodes of ``files`` that ``out`` (whose side file holds ``lines``) lacks, in batches, in this
+    process; ``lines`` grows with each commit."""
+    batch: _Batch | None = None
+    items = _prefetched(cfg, out, files, {x["source_id"] for x in lines}, bool(lines))
+    try:
+        for kind, value in items:
+            if kind == "file":
+                report("file", value)
+                continue
+            if kind == "episode":
+                src, features, frames = value
+                batch = batch or _Batch(cfg, out, features, len(lines))
+                batch.write(src, frames)
+                report("episode", len(frames))
+            # Commit a full batch, at the end, and before a bad file's error (it was found before any of its
+            # frames was written: the episodes finished before it stay).
+            if batch is not None and (kind != "episode" or batch.full()):
+                batch, done = None, batch  # from here on a failure is the journal's to reconcile
+                done.commit(lines)
+            if kind == "error":
+                raise value
+    except BaseException:
+        if batch is not None:
+            batch.abandon()
+        raise
+    finally:
+        items.close()
 
 
 def _prefetched(cfg: LeRobotExportConfig, out: Path, files: list[Path], held: set[str],
@@ -541,5 +428,5 @@ def _check_video_size(cfg: LeRobotExportConfig, episode: Episode) -> None:
                           "use image_mode='images'")
 
 
-__all__ = ["IMAGE_MODES", "POSE_NAMES", "SIDE_FILE", "LeRobotExportConfig", "episode_frames", "export_lerobot",
-           "lerobot_features", "read_side_file", "recover", "side_line"]
+__all__ = ["IMAGE_MODES", "POSE_NAMES", "SIDE_FILE", "TEST_PAUSE_ENV", "LeRobotExportConfig", "episode_frames",
+           "export_lerobot", "lerobot_features", "read_side_file", "recover", "side_line"]

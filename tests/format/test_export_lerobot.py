@@ -338,3 +338,99 @@ def test_refuses_a_second_writer(tmp_path, images_export):
             export(images_export[0], out)
     finally:
         os.close(fd)
+
+
+# ------------------------------------------------------------------------------------------------ parallel writers
+def test_how_many_writers_by_default():
+    from rmdata.format.lerobot_parts import MIN_FILES_PER_WRITER, auto_writers
+
+    cores = len(os.sched_getaffinity(0))
+    assert auto_writers(MIN_FILES_PER_WRITER - 1) == 1  # too few files to pay for the join
+    assert auto_writers(2 * MIN_FILES_PER_WRITER) == min(cores, 2)
+    assert auto_writers(10**6) == min(cores, 4)
+
+
+def test_parallel_writers_give_the_one_writer_export(lerobot, tmp_path):
+    src, par, one = tmp_path / "src", tmp_path / "par", tmp_path / "one"
+    write_source(src, 1, 5, size=VIDEO_SIZE)
+    summary = export(src, par, "video", writers=2, batch_episodes=2)  # parts of 2 and 3 episodes, 2 batches each
+    assert (summary.episodes, summary.skipped, summary.items) == (5, 0, 3 + 4 + 2 + 3 + 4)
+    check_dataset(lerobot, par, src, video=True)
+    assert not (par / ".rmdata_parts").exists()
+    export(src, one, "video", writers=1)
+    a, b = load(lerobot, one).meta.stats, load(lerobot, par).meta.stats
+    for key in ("action", "observation.state", CAMERA):
+        for stat in ("min", "max", "mean", "std", "count"):
+            np.testing.assert_allclose(np.asarray(b[key][stat]), np.asarray(a[key][stat]), rtol=1e-5, atol=1e-6)
+    # an export that holds episodes is appended to by one writer
+    write_source(src, 6, 2, size=VIDEO_SIZE)
+    more = export(src, par, "video", writers=2)
+    assert (more.episodes, more.skipped) == (2, 5)
+    check_dataset(lerobot, par, src, video=True)
+
+
+_EXPORT_PARALLEL = _EXPORT.replace("batch_seconds=1e9", "batch_seconds=1e9, writers=2")
+
+
+def _lock_free(folder: Path) -> bool:
+    import fcntl
+
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        return True
+    except BlockingIOError:
+        return False
+    finally:
+        os.close(fd)
+
+
+def test_a_killed_parallel_export_is_resumed_or_published(lerobot, tmp_path):
+    """Two writers of 4 episodes each, in batches of 2, killed (the parent alone) in their second batches: the
+    writers die with it, each part keeps its first batch; a rerun of the same files resumes the parts, a rerun of
+    other files publishes what they hold and writes the rest in one process."""
+    import shutil
+
+    src, out = tmp_path / "src", tmp_path / "out"
+    write_source(src, 1, 8, size=VIDEO_SIZE)
+    log = open(tmp_path / "kill.log", "w")
+    p = subprocess.Popen([sys.executable, "-c", _EXPORT_PARALLEL, str(src), str(out), "2"], stdout=subprocess.PIPE,
+                         stderr=log, text=True, env={**os.environ, TEST_PAUSE_ENV: "frame:2"})
+    try:
+        deadline = time.monotonic() + 240
+        for _ in range(2):  # one line per writer
+            ready, _, _ = select.select([p.stdout], [], [], max(deadline - time.monotonic(), 0))
+            line = p.stdout.readline() if ready else ""
+            assert line.strip() == "paused at frame", (tmp_path / "kill.log").read_text()[-3000:]
+        parts = out / ".rmdata_parts"
+        assert [len(side_lines(parts / k)) for k in ("0", "1")] == [2, 2]
+        p.send_signal(signal.SIGKILL)
+        assert p.wait(30) == -signal.SIGKILL
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+        p.stdout.close()
+        log.close()
+    deadline = time.monotonic() + 30
+    while not all(_lock_free(parts / k) for k in ("0", "1")):  # the writers die with their parent
+        assert time.monotonic() < deadline, "a writer outlived the export that forked it"
+        time.sleep(0.1)
+    assert not (out / "meta" / "info.json").exists()  # nothing published: out is as before the export
+    src2, out2 = tmp_path / "src2", tmp_path / "out2"
+    shutil.copytree(src, src2)
+    shutil.copytree(out, out2)
+
+    summary = export(src, out, "video", writers=2)
+    assert (summary.skipped, summary.episodes) == (4, 4)
+    check_dataset(lerobot, out, src, video=True)
+    assert not parts.exists()
+
+    write_source(src2, 9, 1, size=VIDEO_SIZE)
+    summary = export(src2, out2, "video", writers=2)
+    assert (summary.skipped, summary.episodes) == (4, 5)
+    ids = [x["source_id"] for x in side_lines(out2)]
+    assert sorted(ids) == sorted(file_id(f) for f in store.episode_files(src2)) and len(set(ids)) == 9
+    ds = load(lerobot, out2)
+    assert ds.num_episodes == 9 and len(ds) == sum(len(e.rounds) for e in source_episodes(src2))
+    assert not (out2 / ".rmdata_parts").exists()
