@@ -71,9 +71,12 @@ def run(source_dir: Path, work: Path, image_mode: str = "video", repeats: int = 
 
     _record(decoded[:1], features, work / "warmup", cfg)  # first encoder and writer set-up off the clocks
 
+    writers = []
+
     def rmdata_side(out: Path) -> None:
         summary = export_lerobot(replace(cfg, out=out))
         assert summary.items == frames, (summary.items, frames)
+        writers.append(summary.extra["writers"])
 
     def lerobot_side(out: Path) -> None:
         _record((episode_frames(load_episode(p), features) for p in files), features, out, cfg)
@@ -93,7 +96,7 @@ def run(source_dir: Path, work: Path, image_mode: str = "video", repeats: int = 
     fps = {name: frames / s for name, s in best.items()}
     return {"rmdata_fps": fps["rmdata"], "lerobot_fps": fps["lerobot"], "writer_fps": fps["writer"],
             "ratio": fps["rmdata"] / fps["lerobot"], "writer_ratio": fps["rmdata"] / fps["writer"],
-            "frames": float(frames), "episodes": float(len(decoded)), "read_s": read_s,
+            "frames": float(frames), "episodes": float(len(decoded)), "read_s": read_s, "writers": float(writers[-1]),
             "rmdata_s": best["rmdata"], "lerobot_s": best["lerobot"], "writer_s": best["writer"]}
 
 
@@ -122,6 +125,7 @@ def run_long(source_dir: Path, work: Path, image_mode: str = "video") -> dict[st
     lerobot_s = time.perf_counter() - t
     frames = summary.items
     return {"episodes": float(summary.episodes), "frames": float(frames), "rmdata_s": rmdata_s,
+            "writers": float(summary.extra["writers"]),
             "lerobot_s": lerobot_s, "rmdata_fps": frames / rmdata_s, "lerobot_fps": frames / lerobot_s,
             "ratio": lerobot_s / rmdata_s}
 

@@ -51,7 +51,7 @@ def main() -> None:
             long = _export_lerobot.run_long(Path(tmp) / "long", Path(tmp) / "lerobot-long")
     print(f"source: {args.source or f'{args.episodes} test episodes of {args.rounds} rounds'}")
     print(f"LeRobot v3  rmdata {le['rmdata_fps']:8.1f} frames/s   LeRobot's own loop {le['lerobot_fps']:8.1f} frames/s"
-          f"   ratio {le['ratio']:.2f}  (target >= 1.0)")
+          f"   ratio {le['ratio']:.2f}  (target >= 1.0; rmdata wrote with {int(le['writers'])} process(es))")
     print(f"            LeRobot's writer alone, frames decoded beforehand {le['writer_fps']:8.1f} frames/s"
           f"   ratio {le['writer_ratio']:.2f}  (what reading and crash safety cost)")
     print(f"rosbag2     rmdata {ros['rmdata_msgs_per_s']:8.1f} msgs/s     plain rosbags loop "
@@ -60,7 +60,7 @@ def main() -> None:
         print(f"LeRobot v3, {int(long['episodes'])} test episodes of {args.rounds} rounds, one turn each: rmdata "
               f"{long['rmdata_fps']:8.1f} frames/s ({long['rmdata_s']:.1f} s)   LeRobot's own loop "
               f"{long['lerobot_fps']:8.1f} frames/s ({long['lerobot_s']:.1f} s)   ratio {long['ratio']:.2f}  "
-              "(target >= 1.0)")
+              f"(target >= 1.0; rmdata wrote with {int(long['writers'])} process(es))")
 
 
 def _test_episodes(folder: Path, episodes: int, rounds: int) -> None:

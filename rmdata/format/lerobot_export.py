@@ -311,7 +311,8 @@ def export_lerobot(cfg: LeRobotExportConfig) -> ExportSummary:
                 lerobot_parts.finish(plan, writers, out, cfg.repo_id, lines, report)
             if plan is None or not plan.resume:
                 _write(cfg, out, files, lines, report)
-        summary.extra.update(total_episodes=len(lines), total_frames=sum(int(x["frames"]) for x in lines))
+        summary.extra.update(writers=len(plan.parts) if plan is not None and plan.resume else 1,
+                             total_episodes=len(lines), total_frames=sum(int(x["frames"]) for x in lines))
     summary.seconds = time.perf_counter() - start
     return summary
 

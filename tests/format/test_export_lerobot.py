@@ -355,6 +355,7 @@ def test_parallel_writers_give_the_one_writer_export(lerobot, tmp_path):
     write_source(src, 1, 5, size=VIDEO_SIZE)
     summary = export(src, par, "video", writers=2, batch_episodes=2)  # parts of 2 and 3 episodes, 2 batches each
     assert (summary.episodes, summary.skipped, summary.items) == (5, 0, 3 + 4 + 2 + 3 + 4)
+    assert summary.extra["writers"] == 2
     check_dataset(lerobot, par, src, video=True)
     assert not (par / ".rmdata_parts").exists()
     export(src, one, "video", writers=1)
@@ -365,7 +366,7 @@ def test_parallel_writers_give_the_one_writer_export(lerobot, tmp_path):
     # an export that holds episodes is appended to by one writer
     write_source(src, 6, 2, size=VIDEO_SIZE)
     more = export(src, par, "video", writers=2)
-    assert (more.episodes, more.skipped) == (2, 5)
+    assert (more.episodes, more.skipped, more.extra["writers"]) == (2, 5, 1)
     check_dataset(lerobot, par, src, video=True)
 
 
