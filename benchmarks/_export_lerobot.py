@@ -1,10 +1,10 @@
 """rmdata's LeRobot export against LeRobot's own recording loop, on the same frames, in one run.
 
-rmdata:  ``export_lerobot`` over the source folder, with its defaults: reads and decodes every episode file (in a
-         thread, one episode ahead), writes batches of episodes into a staging dataset (create or resume, add_frame,
-         save_episode per episode, finalize) and publishes each batch (the crash safety); from 16 files per core
-         on, one such writer per core (forked processes, each on a contiguous part of the files), the parts joined
-         by LeRobot's ``aggregate_datasets``.
+rmdata:  ``export_lerobot`` over the source folder, with its defaults: reads and decodes every episode file (each
+         whole before its first frame is written), writes batches of episodes into a staging dataset (create or
+         resume, add_frame, save_episode per episode, finalize) and publishes each batch (the crash safety); from
+         16 files per core on, one such writer per core (forked processes, each on a contiguous part of the
+         files), the parts joined by LeRobot's ``aggregate_datasets``.
 lerobot: the plain loop a LeRobot user writes to convert these files, as LeRobot's own recording loop does it: one
          ``create``; per episode, its observations acquired (the file read back with the store's ``load_episode``,
          as the rosbag2 benchmark's plain loop does) and turned into frames (``episode_frames``: the same dicts

@@ -47,9 +47,9 @@ are kept as hard links. The next export (under an flock on ``<out>``, so that tw
 So after a kill at any moment ``<out>`` loads with the episodes of every batch committed before it, and a rerun
 completes the export with no episode twice; a kill loses at most the batch being written (by default the episodes of
 the last ``batch_seconds``, 30 s). A commit costs a reopened writer (~0.2 s) and one data, video and episodes-metadata
-file. Episode files are read, checked and decoded one episode ahead in a thread (``_prefetched``), while LeRobot
-encodes the one before; a file that fails to load or check is found before any of its frames is written: the batch's
-earlier episodes are committed, then the error raised. An error inside LeRobot drops the batch.
+file. Each episode file is read, checked and decoded whole before its first frame goes to LeRobot (``_episodes``); a
+file that fails to load or check is found before any of its frames is written: the batch's earlier episodes are
+committed, then the error raised. An error inside LeRobot drops the batch.
 
 The staging, journal, commit and recovery live in ``lerobot_staging``. A new export of many files is written by
 several processes at once, each an export of this kind into a part folder, joined by LeRobot's ``aggregate_datasets``
@@ -72,9 +72,7 @@ from __future__ import annotations
 
 import contextlib
 import os
-import queue
 import shutil
-import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
@@ -127,7 +125,6 @@ VIDEO_BACKEND = "pyav"  # torchcodec's wheel needs system FFmpeg libraries; pyav
 # live cameras, where a late frame is worthless. An export must keep every frame, and it holds the episode decoded
 # in memory anyway, so the queue is unbounded (0) and a drop, should LeRobot still report one, fails the batch.
 ENCODER_QUEUE = 0
-PREFETCH = 2  # queued items (decoded episodes, end-of-file marks) the reader thread may hold ahead of the writer
 
 
 @dataclass(frozen=True)
@@ -330,7 +327,7 @@ def _write(cfg: LeRobotExportConfig, out: Path, files: list[Path], lines: list[d
     """Write the episodes of ``files`` that ``out`` (whose side file holds ``lines``) lacks, in batches, in this
     process; ``lines`` grows with each commit."""
     batch: _Batch | None = None
-    items = _prefetched(cfg, out, files, {x["source_id"] for x in lines}, bool(lines))
+    items = _episodes(cfg, out, files, {x["source_id"] for x in lines}, bool(lines))
     try:
         for kind, value in items:
             if kind == "file":
@@ -356,61 +353,37 @@ def _write(cfg: LeRobotExportConfig, out: Path, files: list[Path], lines: list[d
         items.close()
 
 
-def _prefetched(cfg: LeRobotExportConfig, out: Path, files: list[Path], held: set[str],
-                existing: bool) -> Iterator[tuple[str, Any]]:
+def _episodes(cfg: LeRobotExportConfig, out: Path, files: list[Path], held: set[str],
+              existing: bool) -> Iterator[tuple[str, Any]]:
     """What the writer needs, in file order: ("episode", (source, features, frames)) for each episode to write,
     ("file", episodes skipped) after each file, and last ("end", None), or ("error", exception) for a file that does
     not load or check.
 
-    A thread does the reading (MCAP, hashing), checking and image decoding, one episode ahead through a bounded queue,
-    so that it runs while LeRobot encodes the episode before (cv2's decoder and LeRobot's encoder threads release
-    the GIL). Every frame of an episode is decoded before it is handed over, so that a bad image never leaves half an
-    episode in LeRobot's buffer. Closing the generator stops the thread.
+    Each episode is read (MCAP, hashing), checked and decoded whole before it is handed over, so that a bad image
+    never leaves half an episode in LeRobot's buffer. In this thread: reading in a thread of its own, one episode
+    ahead, cost more of LeRobot's time than it hid (LeRobot's writing holds the interpreter lock most of the time;
+    rm65 in one process, 8.4 s with the reading thread, 7.6 s without).
     """
-    q: queue.Queue[tuple[str, Any]] = queue.Queue(maxsize=PREFETCH)
-    stop = threading.Event()
-
-    def put(item: tuple[str, Any]) -> bool:
-        while not stop.is_set():
-            with contextlib.suppress(queue.Full):
-                q.put(item, timeout=0.1)
-                return True
-        return False
-
-    def read() -> None:
-        features: dict[str, dict] | None = None
-        seen = set(held)  # and the episodes queued: a file twice in the source is written once
-        try:
-            for path in files:
-                skipped = 0
-                for src in iter_selected(cfg.selection, [path]):
-                    if src.source_id in seen:
-                        skipped += 1
-                        continue
-                    if features is None:
-                        features = _features_for(cfg, out, src.episode, existing)
-                    _check_video_size(cfg, src.episode)
-                    frames = list(episode_frames(src.episode, features))
-                    seen.add(src.source_id)
-                    if not put(("episode", (src, features, frames))):
-                        return
-                if not put(("file", skipped)):
-                    return
-        except BaseException as e:  # handed to the writer, which raises it in order
-            put(("error", e))
-        finally:
-            put(("end", None))
-
-    thread = threading.Thread(target=read, name="rmdata-lerobot-read", daemon=True)
-    thread.start()
+    features: dict[str, dict] | None = None
+    seen = set(held)  # and the episodes written: a file twice in the source is written once
     try:
-        while True:
-            yield (item := q.get())
-            if item[0] != "episode" and item[0] != "file":
-                return
-    finally:
-        stop.set()
-        thread.join()
+        for path in files:
+            skipped = 0
+            for src in iter_selected(cfg.selection, [path]):
+                if src.source_id in seen:
+                    skipped += 1
+                    continue
+                if features is None:
+                    features = _features_for(cfg, out, src.episode, existing)
+                _check_video_size(cfg, src.episode)
+                frames = list(episode_frames(src.episode, features))
+                seen.add(src.source_id)
+                yield "episode", (src, features, frames)
+            yield "file", skipped
+    except Exception as e:  # handed to the writer, which commits the batch before it and raises it
+        yield "error", e
+        return
+    yield "end", None
 
 
 def _features_for(cfg: LeRobotExportConfig, out: Path, episode: Episode, existing: bool) -> dict[str, dict]:
