@@ -134,7 +134,6 @@ def _writer(write: WritePart, files: list[Path], part: Path, conn: Connection, p
         ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
     if os.getppid() != parent:
         os._exit(1)
-    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         write(files, part, lambda kind, n: conn.send((kind, n)))
         conn.send(("done", 0))

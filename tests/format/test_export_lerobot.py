@@ -386,17 +386,20 @@ def _lock_free(folder: Path) -> bool:
         os.close(fd)
 
 
-def test_a_killed_parallel_export_is_resumed_or_published(lerobot, tmp_path):
-    """Two writers of 4 episodes each, in batches of 2, killed (the parent alone) in their second batches: the
-    writers die with it, each part keeps its first batch; a rerun of the same files resumes the parts, a rerun of
-    other files publishes what they hold and writes the rest in one process."""
+@pytest.mark.parametrize("how", ["sigkill", "ctrl-c"])
+def test_a_killed_parallel_export_is_resumed_or_published(lerobot, tmp_path, how):
+    """Two writers of 4 episodes each, in batches of 2, stopped in their second batches: SIGKILL to the parent
+    alone (the writers die with it) or Ctrl-C (SIGINT to the whole process group: each writer drops its batch and
+    exits, then the parent). Each part keeps its first batch; a rerun of the same files resumes the parts, a rerun
+    of other files publishes what they hold and writes the rest in one process."""
     import shutil
 
     src, out = tmp_path / "src", tmp_path / "out"
     write_source(src, 1, 8, size=VIDEO_SIZE)
     log = open(tmp_path / "kill.log", "w")
     p = subprocess.Popen([sys.executable, "-c", _EXPORT_PARALLEL, str(src), str(out), "2"], stdout=subprocess.PIPE,
-                         stderr=log, text=True, env={**os.environ, TEST_PAUSE_ENV: "frame:2"})
+                         stderr=log, text=True, env={**os.environ, TEST_PAUSE_ENV: "frame:2"},
+                         start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 240
         for _ in range(2):  # one line per writer
@@ -405,8 +408,14 @@ def test_a_killed_parallel_export_is_resumed_or_published(lerobot, tmp_path):
             assert line.strip() == "paused at frame", (tmp_path / "kill.log").read_text()[-3000:]
         parts = out / ".rmdata_parts"
         assert [len(side_lines(parts / k)) for k in ("0", "1")] == [2, 2]
-        p.send_signal(signal.SIGKILL)
-        assert p.wait(30) == -signal.SIGKILL
+        if how == "sigkill":
+            p.send_signal(signal.SIGKILL)
+            assert p.wait(30) == -signal.SIGKILL
+        else:
+            os.killpg(p.pid, signal.SIGINT)
+            assert p.wait(60) == 1  # KeyboardInterrupt, raised once the writers stopped
+            assert "KeyboardInterrupt" in (tmp_path / "kill.log").read_text()
+            assert not any((parts / k / ".rmdata_staging").exists() for k in ("0", "1"))  # their batches dropped
     finally:
         if p.poll() is None:
             p.kill()
