@@ -134,6 +134,8 @@ def _writer(write: WritePart, files: list[Path], part: Path, conn: Connection, p
         ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
     if os.getppid() != parent:
         os._exit(1)
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # not when the export ignores Ctrl-C
+        signal.signal(signal.SIGINT, _interrupt_once)
     try:
         write(files, part, lambda kind, n: conn.send((kind, n)))
         conn.send(("done", 0))
@@ -143,6 +145,13 @@ def _writer(write: WritePart, files: list[Path], part: Path, conn: Connection, p
         conn.send(("error", (type(e).__name__, str(e))))
     finally:
         conn.close()
+
+
+def _interrupt_once(signum: int, frame: Any) -> None:
+    # Ctrl-C reaches a writer twice (from the terminal, to the whole process group, and from the parent, which
+    # passes it on for the case it alone got it): the second must not cut short the dropping of the open batch.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    raise KeyboardInterrupt
 
 
 def finish(plan: Plan, writers: Writers, out: Path, repo_id: str, lines: list[dict[str, Any]],
