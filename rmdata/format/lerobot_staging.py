@@ -143,7 +143,9 @@ def pause(point: str, first: int) -> None:
     if want == point and first >= int(at or 1):
         print(f"paused at {point}", flush=True)
         while True:
-            time.sleep(60)
+            # Short sleeps: a SIGINT the kernel hands to another thread (LeRobot's encoder, a native pool) only sets
+            # Python's flag, which the main thread reads when its sleep ends; a long one would delay Ctrl-C by it.
+            time.sleep(0.1)
 
 
 def publish(out: Path, staged: list[dict[str, Any]], first: int, lines: list[dict[str, Any]]) -> None:
