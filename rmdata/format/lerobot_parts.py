@@ -136,13 +136,16 @@ def _writer(write: WritePart, files: list[Path], part: Path, conn: Connection, p
         os._exit(1)
     if signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # not when the export ignores Ctrl-C
         signal.signal(signal.SIGINT, _interrupt_once)
+    def send(kind: str, value: Any) -> None:  # JSON, not Connection.send's pickle: plain data crosses, nothing else
+        conn.send_bytes(json.dumps([kind, value]).encode())
+
     try:
-        write(files, part, lambda kind, n: conn.send((kind, n)))
-        conn.send(("done", 0))
+        write(files, part, send)
+        send("done", 0)
     except KeyboardInterrupt:
-        conn.send(("interrupted", 0))
+        send("interrupted", 0)
     except BaseException as e:  # the parent raises it; only its kind and message cross, never the object
-        conn.send(("error", (type(e).__name__, str(e))))
+        send("error", [type(e).__name__, str(e)])
     finally:
         conn.close()
 
@@ -166,7 +169,7 @@ def finish(plan: Plan, writers: Writers, out: Path, repo_id: str, lines: list[di
         while live:
             for conn in wait(list(live)):
                 try:
-                    kind, value = conn.recv()
+                    kind, value = json.loads(conn.recv_bytes())
                 except EOFError:
                     proc = live.pop(conn)
                     proc.join()
