@@ -111,6 +111,16 @@ def cross3(a, b) -> np.ndarray:
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
+def _median(x: np.ndarray) -> float:
+    """``np.median`` of a 1-D finite array, to the bit: its middle entry or the mean of its two middle entries, from
+    one partition, without np.median's general set-up (~20 us a call; a fit takes several)."""
+    h = len(x) // 2
+    if len(x) % 2:
+        return float(np.partition(x, h)[h])
+    p = np.partition(x, (h - 1, h))
+    return float((p[h - 1] + p[h]) / 2)
+
+
 def _min_area_rect_axis(centered: np.ndarray, normal: np.ndarray) -> np.ndarray:
     """Direction of the longer side of the smallest rectangle around the points projected on the plane ⟂ normal."""
     from scipy.spatial import ConvexHull, QhullError
@@ -150,13 +160,15 @@ def _rect_frame(centered: np.ndarray, normal: np.ndarray) -> np.ndarray:
 class _Box:
     """The tight box of a centred cloud in a frame (rows = axes), and how far its points lie from its faces."""
 
-    def __init__(self, centered: np.ndarray, frame: np.ndarray):
+    def __init__(self, rows: np.ndarray, frame: np.ndarray):
+        """``rows``: the centred cloud transposed, (3, N) and contiguous (a reduction along rows is ~10 times faster
+        than down the columns of (N, 3))."""
         self.frame = frame
-        local = centered @ frame.T
-        self.lo, self.hi = local.min(axis=0), local.max(axis=0)
+        local = frame @ rows
+        self.lo, self.hi = local.min(axis=1), local.max(axis=1)
         self.ext = self.hi - self.lo
         # Every point is inside its tight box; on a face when its distance to the nearest face is ~0.
-        self.face_dist = float(np.median(np.minimum(local - self.lo, self.hi - local).min(axis=1)))
+        self.face_dist = _median(np.minimum(local - self.lo[:, None], self.hi[:, None] - local).min(axis=0))
         self.volume = float(np.prod(np.maximum(self.ext, 1e-3)))  # a flat sheet still compares by its area
 
 
@@ -198,7 +210,7 @@ def _upright_ellipsoid(centered: np.ndarray, box: _Box) -> tuple[np.ndarray, np.
         return None
     d = u - c0
     grad = 2 * np.linalg.norm(d @ A, axis=1)
-    dist = float(np.median(np.abs(np.einsum("ij,jk,ik->i", d, A, d) - K) / np.maximum(grad, 1e-12))) * s
+    dist = _median(np.abs(np.einsum("ij,jk,ik->i", d, A, d) - K) / np.maximum(grad, 1e-12)) * s
     vertical = bool(abs(box.frame[:, 2]).max() > 1 - 1e-9)
     if vertical and plane.max() <= TIE_RATIO ** 2 * plane.min():
         frame = box.frame.copy()
@@ -235,9 +247,9 @@ def _round_section(centered: np.ndarray, box: _Box) -> tuple[np.ndarray, np.ndar
     # Seen from any side, a round section shows at least 1/sqrt(2) of its diameter along one of the box's axes.
     if not seen - 0.002 <= 2 * r <= np.sqrt(2) * seen + 0.002:
         return None
-    dist = float(np.median(np.abs(np.hypot(a - ca, b - cb) - r)))
+    dist = _median(np.abs(np.hypot(a - ca, b - cb) - r))
     lo, hi = box.lo[o], box.hi[o]
-    side = float(np.median(np.minimum.reduce([a - lo[0], hi[0] - a, b - lo[1], hi[1] - b])))
+    side = _median(np.minimum.reduce([a - lo[0], hi[0] - a, b - lo[1], hi[1] - b]))
     if not dist < CYLINDER_GAIN * side:
         return None
     rho = np.hypot(local[:, o[0]] - ca, local[:, o[1]] - cb)
@@ -379,11 +391,12 @@ def part_from_points(name: str, points: np.ndarray, *, source: str = "points", p
         raise DegenerateCloudError(
             f"part {name!r}: the points are {'all the same' if evals[-1] <= 1e-14 else 'collinear'}; "
             "no plane, so no normal axis")
-    boxes = [_Box(centered, f) for f in _candidate_frames(centered, evals, evecs)]
+    rows = np.ascontiguousarray(centered.T)
+    boxes = [_Box(rows, f) for f in _candidate_frames(centered, evals, evecs)]
     best_dist = min(b.face_dist for b in boxes)
     box = next(b for b in boxes if b.face_dist <= best_dist + FACE_TOL)
     if prior is not None:
-        kept = _Box(centered, np.stack([prior.longitudinal, prior.binormal, prior.normal]))
+        kept = _Box(rows, np.stack([prior.longitudinal, prior.binormal, prior.normal]))
         if kept.face_dist <= box.face_dist + FACE_TOL and kept.volume <= PRIOR_VOLUME_GAIN * box.volume:
             box = kept
     frame, center, ext = box.frame, mean + box.frame.T @ ((box.lo + box.hi) / 2), box.ext

@@ -13,7 +13,7 @@ import numpy as np
 
 from rmdata.axes import follow_prior, part_from_points, share_inside
 from rmdata.records import Part, SceneInfo
-from rmdata.sim.view import view_notes
+from rmdata.sim.view import Outline, view_notes
 
 POINTS = "points"
 POINTS_OCCLUDED = "points-occluded"  # Part.source of a points estimate of a partly occluded part
@@ -101,6 +101,16 @@ class ExactBoxes:
         self._mask_cache = (obs.segmentation, masks)
         return masks
 
+    def _outline(self, obs, name: str) -> Outline:
+        """The part's ``Outline`` in ``obs``, computed once per frame: the table's occlusion test and the view notes
+        both read it. Kept, like ``_masks``, for the last frame's segmentation array (by identity)."""
+        cached = getattr(self, "_outline_cache", None)
+        if cached is None or cached[0] is not obs.segmentation:
+            cached = self._outline_cache = (obs.segmentation, {})
+        if name not in cached[1]:
+            cached[1][name] = Outline(self._masks(obs)[name], obs.depth, obs.segmentation)
+        return cached[1][name]
+
     def part_masks(self, obs) -> dict[str, np.ndarray]:
         """Every named part's pixels in ``obs``, in the task's order (the Simulator seam's hook; the caller's own
         copies)."""
@@ -108,7 +118,8 @@ class ExactBoxes:
 
     def _seen(self, obs) -> tuple[str, ...]:
         parts, gripper, arm = self._view_ids()
-        return view_notes(obs.depth, obs.segmentation, parts, gripper, arm, self._held_parts(), masks=self._masks(obs))
+        return view_notes(obs.depth, obs.segmentation, parts, gripper, arm, self._held_parts(), masks=self._masks(obs),
+                          outline_of=lambda name: self._outline(obs, name))
 
     def scene(self, obs) -> SceneInfo:
         return replace(self._scene(obs, truth=False)[0], seen=self._seen(obs))

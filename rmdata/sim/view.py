@@ -15,7 +15,7 @@ Pure numpy/scipy on pixels: no simulator is imported here.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 
 import numpy as np
 
@@ -66,35 +66,57 @@ def _max_filter(values: np.ndarray, radius: int) -> np.ndarray:
     return out
 
 
+class Outline:
+    """A part's outline in one frame: the ``ring`` pixels around its mask, and at those with a depth return their
+    segmentation id, their depth and the farthest depth of the part's own pixels beside them. Computed once per part
+    and frame (the morphology is the costly step), then read by every ``cover`` query: the table's occlusion test
+    and the view notes ask of the same outline with other ids and margins."""
+
+    def __init__(self, mask: np.ndarray, depth: np.ndarray, seg: np.ndarray, ring: int = RING) -> None:
+        self.n = 0
+        self.ids = self.depth = self.beside = np.zeros(0)
+        bounds = _bounds(mask)
+        if bounds is None:
+            return
+        m = 2 * ring + 1  # crop to the part's neighbourhood: a part covers a few hundred of 65k pixels
+        y0, y1 = max(0, bounds[0] - m), min(mask.shape[0], bounds[1] + m + 1)
+        x0, x1 = max(0, bounds[2] - m), min(mask.shape[1], bounds[3] + m + 1)
+        mask, depth, seg = mask[y0:y1, x0:x1], depth[y0:y1, x0:x1], seg[y0:y1, x0:x1]
+        outline = _dilate_cross(mask, ring) & ~mask
+        self.n = int(outline.sum())
+        if self.n == 0:
+            return
+        # Depths are >= 0 (0: no return), which _max_filter needs.
+        beside = _max_filter(np.where(mask, depth, 0.0), ring)
+        seen = outline & (depth > 0)
+        self.ids, self.depth, self.beside = seg[seen], depth[seen], beside[seen]
+
+    def cover(self, groups: Mapping[str, np.ndarray], in_front: float = IN_FRONT) -> dict[str, float]:
+        """Per group of segmentation ids, the share of the outline it covers at least ``in_front`` nearer to the
+        camera than the part's farthest pixel next to it."""
+        if self.n == 0:
+            return dict.fromkeys(groups, 0.0)
+        front = self.depth < self.beside - in_front
+        if not front.any():
+            return dict.fromkeys(groups, 0.0)
+        ids = self.ids[front]  # the few pixels in front, rather than the whole crop per group
+        return {g: float(np.isin(ids, gids).sum()) / self.n for g, gids in groups.items()}
+
+
 def outline_cover(mask: np.ndarray, depth: np.ndarray, seg: np.ndarray, groups: Mapping[str, np.ndarray],
                   ring: int = RING, in_front: float = IN_FRONT) -> dict[str, float]:
     """Per group of segmentation ids, the share of the part's outline (the ``ring`` pixels around ``mask``) that
     the group covers at least ``in_front`` nearer to the camera than the part's farthest pixel next to it. One
-    morphology pass for all groups."""
-    bounds = _bounds(mask)
-    if bounds is None:
-        return dict.fromkeys(groups, 0.0)
-    m = 2 * ring + 1  # crop to the part's neighbourhood: a part covers a few hundred of 65k pixels
-    y0, y1 = max(0, bounds[0] - m), min(mask.shape[0], bounds[1] + m + 1)
-    x0, x1 = max(0, bounds[2] - m), min(mask.shape[1], bounds[3] + m + 1)
-    mask, depth, seg = mask[y0:y1, x0:x1], depth[y0:y1, x0:x1], seg[y0:y1, x0:x1]
-    outline = _dilate_cross(mask, ring) & ~mask
-    n = int(outline.sum())
-    if n == 0:
-        return dict.fromkeys(groups, 0.0)
-    # Depths are >= 0 (0: no return), which _max_filter needs.
-    beside = _max_filter(np.where(mask, depth, 0.0), ring)
-    front = outline & (depth > 0) & (depth < beside - in_front)
-    if not front.any():
-        return dict.fromkeys(groups, 0.0)
-    ids = seg[front]  # the few pixels in front, rather than the whole crop per group
-    return {g: float(np.isin(ids, gids).sum()) / n for g, gids in groups.items()}
+    morphology pass for all groups (``Outline``, to ask it again)."""
+    return Outline(mask, depth, seg, ring).cover(groups, in_front)
 
 
-def occluded_outline(mask: np.ndarray, depth: np.ndarray, seg: np.ndarray, occluder_ids, ring: int = RING) -> float:
+def occluded_outline(mask: np.ndarray, depth: np.ndarray, seg: np.ndarray, occluder_ids, ring: int = RING,
+                     outline: Outline | None = None) -> float:
     """Fraction of a part's outline covered by an occluder *in front of* the part: nearer to the camera than the
-    part's own pixels next to it (an arm behind the part does not count)."""
-    return outline_cover(mask, depth, seg, {"occluder": np.asarray(occluder_ids)}, ring, in_front=0.0)["occluder"]
+    part's own pixels next to it (an arm behind the part does not count). ``outline``: the mask's, if at hand."""
+    outline = outline if outline is not None else Outline(mask, depth, seg, ring)
+    return outline.cover({"occluder": np.asarray(occluder_ids)}, in_front=0.0)["occluder"]
 
 
 def touches_border(mask: np.ndarray) -> bool:
@@ -102,8 +124,10 @@ def touches_border(mask: np.ndarray) -> bool:
     return bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
 
 
-def is_occluded(mask: np.ndarray, depth: np.ndarray, seg: np.ndarray, occluder_ids) -> bool:
-    return touches_border(mask) or occluded_outline(mask, depth, seg, occluder_ids) > OCCLUDED_OUTLINE
+def is_occluded(mask: np.ndarray, depth: np.ndarray, seg: np.ndarray, occluder_ids,
+                outline: Outline | None = None) -> bool:
+    return touches_border(mask) or occluded_outline(mask, depth, seg, occluder_ids,
+                                                    outline=outline) > OCCLUDED_OUTLINE
 
 
 def _same_object(a: str, b: str) -> bool:
@@ -113,12 +137,14 @@ def _same_object(a: str, b: str) -> bool:
 
 def view_notes(depth: np.ndarray, seg: np.ndarray, parts: Mapping[str, np.ndarray], gripper_ids: np.ndarray,
                arm_ids: np.ndarray, held: Iterable[str] = (),
-               masks: Mapping[str, np.ndarray] | None = None) -> tuple[str, ...]:
+               masks: Mapping[str, np.ndarray] | None = None,
+               outline_of: Callable[[str], Outline] | None = None) -> tuple[str, ...]:
     """What the frame shows of each part beyond its table row, as clauses ("the gripper hides part of the carrot").
 
     ``parts`` maps a part name to its segmentation ids, ``gripper_ids`` and ``arm_ids`` the robot's (the hand and
     fingers, the rest of the arm); ``held`` names the parts the fingers hold (from the simulator's contacts);
-    ``masks``, each part's pixels where the caller has them already (else they come from ``parts``' ids)."""
+    ``masks``, each part's pixels where the caller has them already (else they come from ``parts``' ids);
+    ``outline_of``, a part's ``Outline`` (of those masks) where the caller keeps them."""
     held = set(held)
     notes = []
     for name, ids in parts.items():
@@ -130,12 +156,13 @@ def view_notes(depth: np.ndarray, seg: np.ndarray, parts: Mapping[str, np.ndarra
             continue
         groups = {"the gripper": gripper_ids, "the robot arm": arm_ids}
         groups.update({f"the {o}": oids for o, oids in parts.items() if o != name and not _same_object(o, name)})
-        cover = outline_cover(mask, depth, seg, {g: np.asarray(i) for g, i in groups.items() if len(i)})
+        outline = outline_of(name) if outline_of is not None else Outline(mask, depth, seg)
+        cover = outline.cover({g: np.asarray(i) for g, i in groups.items() if len(i)})
         notes.extend(f"{who} hides part of the {name}" for who, share in cover.items() if share > OCCLUDED_OUTLINE)
         if touches_border(mask):
             notes.append(f"the {name} runs off the edge of the image")
     return tuple(notes)
 
 
-__all__ = ["IN_FRONT", "MIN_SEEN_PIXELS", "OCCLUDED_OUTLINE", "is_occluded", "occluded_outline", "outline_cover",
-           "touches_border", "view_notes"]
+__all__ = ["IN_FRONT", "MIN_SEEN_PIXELS", "OCCLUDED_OUTLINE", "Outline", "is_occluded", "occluded_outline",
+           "outline_cover", "touches_border", "view_notes"]
