@@ -9,6 +9,7 @@ Quaternions are (x, y, z, w) as Foxglove wants them.
 from __future__ import annotations
 
 import json
+import math
 from collections import Counter
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -76,47 +77,57 @@ def timestamp(t_ns: int) -> Timestamp:
     return Timestamp(int(t_ns) // 1_000_000_000, int(t_ns) % 1_000_000_000)
 
 
-def _unit_or_none(v: np.ndarray) -> np.ndarray | None:
-    v = np.asarray(v, dtype=np.float64).reshape(3)
-    n = float(np.linalg.norm(v))
-    if not np.isfinite(n) or n < 1e-9:
+# The scene entities of every round are built in plain float arithmetic: a part takes four rotations and quaternions,
+# and numpy's per-call set-up on 3-vectors cost ~1 ms a round (a fifth of writing an episode).
+
+def _unit3(v) -> tuple[float, float, float] | None:
+    x, y, z = (float(c) for c in v)
+    n = math.sqrt(x * x + y * y + z * z)
+    if not math.isfinite(n) or n < 1e-9:
         return None
-    return v / n
+    return x / n, y / n, z / n
+
+
+def _cross(a, b) -> tuple[float, float, float]:
+    return a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
 
 
 def rotation_xy(x_axis: np.ndarray, y_hint: np.ndarray) -> np.ndarray:
     """Right-handed rotation matrix (columns = local x, y, z in the world) with local x along ``x_axis`` and local y
     as close to ``y_hint`` as orthogonality allows; z = x × y. Degenerate input falls back to identity / any
     perpendicular, because a bad axis in a visualisation must never stop an episode from being stored."""
-    x = _unit_or_none(x_axis)
+    x = _unit3(np.asarray(x_axis, dtype=np.float64).reshape(3))
     if x is None:
         return np.eye(3)
-    y = _unit_or_none(np.asarray(y_hint, dtype=np.float64) - x * float(np.dot(y_hint, x)))
+    h = [float(c) for c in np.asarray(y_hint, dtype=np.float64).reshape(3)]
+    d = h[0] * x[0] + h[1] * x[1] + h[2] * x[2]
+    y = _unit3((h[0] - x[0] * d, h[1] - x[1] * d, h[2] - x[2] * d)) if all(map(math.isfinite, h)) else None
     if y is None:
         # Any perpendicular: cross with the world axis least aligned with x.
-        seed = np.eye(3)[int(np.argmin(np.abs(x)))]
-        y = _unit_or_none(cross3(x, seed))
+        k = min(range(3), key=lambda i: abs(x[i]))
+        y = _unit3(_cross(x, [1.0 if i == k else 0.0 for i in range(3)]))
         assert y is not None
-    return np.stack([x, y, cross3(x, y)], axis=1)
+    z = _cross(x, y)
+    return np.array([[x[0], y[0], z[0]], [x[1], y[1], z[1]], [x[2], y[2], z[2]]])
 
 
 def quat_xyzw(R: np.ndarray) -> Quaternion:
     """Foxglove Quaternion of a rotation matrix (Shepperd's method; R is orthonormal by construction here)."""
-    m = np.asarray(R, dtype=np.float64)
-    tr = float(np.trace(m))
+    m = np.asarray(R, dtype=np.float64).tolist()
+    tr = m[0][0] + m[1][1] + m[2][2]
     if tr > 0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        w, x, y, z = 0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        w, x, y, z = (m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        w, x, y, z = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s
+        s = 2.0 * math.sqrt(tr + 1.0)
+        w, x, y, z = 0.25 * s, (m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s
+    elif m[0][0] > m[1][1] and m[0][0] > m[2][2]:
+        s = 2.0 * math.sqrt(1.0 + m[0][0] - m[1][1] - m[2][2])
+        w, x, y, z = (m[2][1] - m[1][2]) / s, 0.25 * s, (m[0][1] + m[1][0]) / s, (m[0][2] + m[2][0]) / s
+    elif m[1][1] > m[2][2]:
+        s = 2.0 * math.sqrt(1.0 + m[1][1] - m[0][0] - m[2][2])
+        w, x, y, z = (m[0][2] - m[2][0]) / s, (m[0][1] + m[1][0]) / s, 0.25 * s, (m[1][2] + m[2][1]) / s
     else:
-        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        w, x, y, z = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s
-    return Quaternion(x=float(x), y=float(y), z=float(z), w=float(w))
+        s = 2.0 * math.sqrt(1.0 + m[2][2] - m[0][0] - m[1][1])
+        w, x, y, z = (m[1][0] - m[0][1]) / s, (m[0][2] + m[2][0]) / s, (m[1][2] + m[2][1]) / s, 0.25 * s
+    return Quaternion(x=x, y=y, z=z, w=w)
 
 
 def _vec(v: np.ndarray) -> Vector3:
@@ -133,9 +144,12 @@ def part_rotation(part: Part) -> np.ndarray:
     return rotation_xy(part.longitudinal, part.binormal)
 
 
+_UP = np.array([0.0, 0.0, 1.0])
+
+
 def _arrow(origin: np.ndarray, direction: np.ndarray, length: float, rgb: tuple[float, float, float]) -> ArrowPrimitive:
     # A Foxglove arrow points along its local +x, from its pose position (the tail).
-    R = rotation_xy(direction, np.array([0.0, 0.0, 1.0]))
+    R = rotation_xy(direction, _UP)
     return ArrowPrimitive(
         pose=Pose(position=_vec(origin), orientation=quat_xyzw(R)),
         shaft_length=0.8 * length, shaft_diameter=0.06 * length,
@@ -146,13 +160,13 @@ def _arrow(origin: np.ndarray, direction: np.ndarray, length: float, rgb: tuple[
 
 def part_entity(part: Part, t_ns: int, colour_index: int = 0) -> SceneEntity:
     """One part as a SceneEntity: its translucent box and arrows for its longitudinal, binormal and normal axes."""
-    size = np.nan_to_num(part.size, nan=0.0)
+    size = [0.0 if math.isnan(v) else abs(v) for v in map(float, part.size)]
     # Arrows poke out of the box by a little, and stay visible (>= 3 cm) for thin parts.
-    length = max(0.03, 0.5 * float(np.max(np.abs(size))) + 0.02)
+    length = max(0.03, 0.5 * max(size) + 0.02)
     r, g, b = PART_COLOURS[colour_index % len(PART_COLOURS)]
     cube = CubePrimitive(
         pose=Pose(position=_vec(part.center), orientation=quat_xyzw(part_rotation(part))),
-        size=_vec(np.abs(size)),
+        size=_vec(size),
         color=Color(r=r, g=g, b=b, a=0.35),
     )
     arrows = [
