@@ -106,8 +106,14 @@ def encode_image(rgb: np.ndarray, fmt: str = "jpeg", quality: int = 90, camera: 
 
 def deproject(depth: np.ndarray, mask: np.ndarray, intrinsic: np.ndarray, extrinsic: np.ndarray) -> np.ndarray:
     """World-frame points of the masked pixels with a depth return — the path a real RGB-D camera takes."""
-    v, u = np.nonzero(mask & (depth > 0))
-    z = depth[v, u]
+    # The mask's pixels first, then their depths: a part holds a few hundred of the frame's 65k pixels, and a test
+    # of the whole depth image cost ~3 times the rest (the same points, in the same row-major order).
+    idx = np.flatnonzero(np.asarray(mask).ravel())
+    z = np.asarray(depth).ravel()[idx]
+    seen = z > 0
+    if not seen.all():
+        idx, z = idx[seen], z[seen]
+    v, u = np.divmod(idx, mask.shape[1])
     fx, fy, cx, cy = intrinsic[0, 0], intrinsic[1, 1], intrinsic[0, 2], intrinsic[1, 2]
     # Pixel centres sit at +0.5 in the OpenCV convention.
     cam = np.stack([(u + 0.5 - cx) * z / fx, (v + 0.5 - cy) * z / fy, z], axis=1)
