@@ -123,30 +123,15 @@ def _median(x: np.ndarray) -> float:
 
 def _min_area_rect_axis(centered: np.ndarray, normal: np.ndarray) -> np.ndarray:
     """Direction of the longer side of the smallest rectangle around the points projected on the plane ⟂ normal."""
-    from scipy.spatial import ConvexHull, QhullError
+    from rmdata.fit_kernels import min_area_rect_direction
 
     e1 = cross3(normal, [1.0, 0.0, 0.0])
     if np.linalg.norm(e1) < 1e-6:
         e1 = cross3(normal, [0.0, 1.0, 0.0])
     e1 /= np.linalg.norm(e1)
     e2 = cross3(normal, e1)
-    xy = centered @ np.stack([e1, e2], axis=1)
-    try:
-        hull = xy[ConvexHull(xy).vertices]
-    except (QhullError, ValueError):
-        hull = xy
-    edges = np.roll(hull, -1, axis=0) - hull
-    lengths = np.linalg.norm(edges, axis=1)
-    d = np.array([1.0, 0.0])
-    if (lengths >= 1e-12).any():
-        u = edges[lengths >= 1e-12] / lengths[lengths >= 1e-12, None]  # every hull edge's direction, at once
-        v = np.stack([-u[:, 1], u[:, 0]], axis=1)
-        a, b = u @ hull.T, v @ hull.T
-        du, dv = np.ptp(a, axis=1), np.ptp(b, axis=1)
-        area = du * dv
-        i = int(np.flatnonzero(area <= area.min() + 1e-15)[0])  # the first of equal rectangles, as edges go round
-        d = u[i] if du[i] >= dv[i] else v[i]
-    return d[0] * e1 + d[1] * e2
+    dx, dy = min_area_rect_direction(centered @ np.stack([e1, e2], axis=1))
+    return dx * e1 + dy * e2
 
 
 def _rect_frame(centered: np.ndarray, normal: np.ndarray) -> np.ndarray:
@@ -163,12 +148,13 @@ class _Box:
     def __init__(self, rows: np.ndarray, frame: np.ndarray):
         """``rows``: the centred cloud transposed, (3, N) and contiguous (a reduction along rows is ~10 times faster
         than down the columns of (N, 3))."""
+        from rmdata.fit_kernels import box_faces
+
         self.frame = frame
-        local = frame @ rows
-        self.lo, self.hi = local.min(axis=1), local.max(axis=1)
-        self.ext = self.hi - self.lo
         # Every point is inside its tight box; on a face when its distance to the nearest face is ~0.
-        self.face_dist = _median(np.minimum(local - self.lo[:, None], self.hi[:, None] - local).min(axis=0))
+        self.lo, self.hi, dist = box_faces(frame @ rows)
+        self.face_dist = _median(dist)
+        self.ext = self.hi - self.lo
         self.volume = float(np.prod(np.maximum(self.ext, 1e-3)))  # a flat sheet still compares by its area
 
 
@@ -193,11 +179,11 @@ def _upright_ellipsoid(centered: np.ndarray, box: _Box) -> tuple[np.ndarray, np.
     Algebraic fit a x² + b y² + c xy + d z² + e x + f y + g z + h = 0 (the null vector of the design matrix), its
     distances first-order (Sampson). The in-plane axes are the quadric's, or the box's where it is round in plane
     (a ball: every yaw fits; the box's frame is the one the tracker keeps)."""
+    from rmdata.fit_kernels import quadric_distances, quadric_gram, spans
+
     s = float(box.ext.max())
     u = centered / s  # unit scale: a conditioned design matrix
-    x, y, z = u.T
-    M = np.stack([x * x, y * y, x * y, z * z, x, y, z, np.ones_like(x)], axis=1)
-    theta = np.linalg.eigh(M.T @ M)[1][:, 0]  # the null vector (least squares): 8x8, not an SVD of N x 8
+    theta = np.linalg.eigh(quadric_gram(u))[1][:, 0]  # the null vector (least squares): 8x8, not an SVD of N x 8
     A = np.array([[theta[0], theta[2] / 2, 0.0], [theta[2] / 2, theta[1], 0.0], [0.0, 0.0, theta[3]]])
     if theta[3] < 0:
         A, theta = -A, -theta
@@ -208,16 +194,14 @@ def _upright_ellipsoid(centered: np.ndarray, box: _Box) -> tuple[np.ndarray, np.
     K = float(c0 @ A @ c0 - theta[7])
     if K <= 0:
         return None
-    d = u - c0
-    grad = 2 * np.linalg.norm(d @ A, axis=1)
-    dist = _median(np.abs(np.einsum("ij,jk,ik->i", d, A, d) - K) / np.maximum(grad, 1e-12)) * s
+    dist = _median(quadric_distances(u, A, c0, K)) * s
     vertical = bool(abs(box.frame[:, 2]).max() > 1 - 1e-9)
     if vertical and plane.max() <= TIE_RATIO ** 2 * plane.min():
         frame = box.frame.copy()
     else:
-        frame = np.stack([[*vec[:, 0], 0.0], [*vec[:, 1], 0.0], UP])
+        frame = np.array([[vec[0, 0], vec[1, 0], 0.0], [vec[0, 1], vec[1, 1], 0.0], [0.0, 0.0, 1.0]])
     ext = 2 * s * np.sqrt(K / np.einsum("ij,jk,ik->i", frame, A, frame))
-    seen = np.ptp(centered @ frame.T, axis=0)
+    seen = spans(centered, frame)
     # A camera sees at least about half of a round part: a completion that more than doubles what is seen, or that
     # does not hold what is seen, is not this part's.
     if np.any(ext < seen - 0.002) or np.any(ext > 2.2 * seen + 0.002):

@@ -1,0 +1,239 @@
+"""The box fit's inner loops over the points (``rmdata.axes``), compiled with numba.
+
+A part's fit runs a few dozen small array steps per candidate frame (a 2-D convex hull, a minimum-area rectangle, a
+box's face distances, an ellipsoid's distances); through numpy each step costs its call set-up, a few microseconds,
+whatever the size, and a fit of a thousand points took ~1.7 ms, a third of what rmdata adds to a simulator round.
+Here each is one loop over the points (~0.85 ms a fit).
+
+What ``rmdata.axes`` keeps: the PCA, the small eigen-decompositions and solves (numpy's LAPACK, as before), the
+medians, the choice among candidate frames and the labelling of the axes. These kernels only compute, with the
+formulas the numpy code had; ``tests/test_fit_kernels.py`` holds them to that code, written out there.
+
+Compiled on first use (~5 s, once per machine: ``rmdata doctor``, which the setup script runs, does it) and cached
+beside this file (numba's ``cache=True``; a read-only install caches in the user's cache folder); a process then
+loads them in ~0.3 s, which ``warm`` makes part of a simulator's start-up.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+def convex_hull(xy: np.ndarray) -> np.ndarray:
+    """Indices into ``xy`` (N, 2) of its convex hull's vertices, counter-clockwise from the lowest-leftmost point,
+    without points on an edge (Andrew's monotone chain). Fewer than 3 distinct points give those points."""
+    xy = np.ascontiguousarray(xy, dtype=np.float64)
+    cand = _hull_candidates(xy)
+    # Sorted by x, then y (numpy's sort: numba's compiles for seconds).
+    return _chain(xy, cand[np.lexsort((xy[cand, 1], xy[cand, 0]))])
+
+
+@njit(cache=True)
+def _chain(xy: np.ndarray, order: np.ndarray) -> np.ndarray:
+    """The monotone chain over the points ``order`` lists, sorted by x then y."""
+    n = order.shape[0]
+    hull = np.empty(2 * n + 1, np.int64)
+    k = 0
+    for i in range(n):  # lower chain
+        p = order[i]
+        while k >= 2 and _turn(xy, hull[k - 2], hull[k - 1], p) <= 0.0:
+            k -= 1
+        hull[k] = p
+        k += 1
+    lower = k + 1
+    for i in range(n - 2, -1, -1):  # upper chain
+        p = order[i]
+        while k >= lower and _turn(xy, hull[k - 2], hull[k - 1], p) <= 0.0:
+            k -= 1
+        hull[k] = p
+        k += 1
+    k = max(k - 1, 1)  # the last point is the first
+    if k == 2 and xy[hull[0], 0] == xy[hull[1], 0] and xy[hull[0], 1] == xy[hull[1], 1]:
+        k = 1
+    return hull[:k].copy()
+
+
+@njit(cache=True)
+def _hull_candidates(xy: np.ndarray) -> np.ndarray:
+    """Indices of the points that can be hull vertices: all but those strictly inside the polygon of the extreme
+    points along x, y, x + y and x - y (Akl-Toussaint), which the hull contains. Points within rounding of the
+    polygon's edges are kept, so no vertex is lost, and the hull (its vertices from the lowest-leftmost on) is the
+    same; the sort that follows then takes a fraction of the points."""
+    n = xy.shape[0]
+    # argmin x, argmin x + y, argmin y, argmax x - y, argmax x, argmax x + y, argmax y, argmin x - y
+    ext = np.zeros(8, np.int64)
+    for j in range(1, n):
+        x, y = xy[j, 0], xy[j, 1]
+        if x < xy[ext[0], 0]:
+            ext[0] = j
+        if x + y < xy[ext[1], 0] + xy[ext[1], 1]:
+            ext[1] = j
+        if y < xy[ext[2], 1]:
+            ext[2] = j
+        if x - y > xy[ext[3], 0] - xy[ext[3], 1]:
+            ext[3] = j
+        if x > xy[ext[4], 0]:
+            ext[4] = j
+        if x + y > xy[ext[5], 0] + xy[ext[5], 1]:
+            ext[5] = j
+        if y > xy[ext[6], 1]:
+            ext[6] = j
+        if x - y < xy[ext[7], 0] - xy[ext[7], 1]:
+            ext[7] = j
+    ring = np.empty(8, np.int64)  # counter-clockwise, without repeats
+    m = 0
+    for i in range(8):
+        if m == 0 or (ext[i] != ring[m - 1] and ext[i] != ring[0]):
+            ring[m] = ext[i]
+            m += 1
+    if m < 3:
+        return np.arange(n)
+    scale = 0.0
+    for j in range(n):
+        scale = max(scale, abs(xy[j, 0]), abs(xy[j, 1]))
+    tol = 1e-9 * scale * scale
+    keep = np.empty(n, np.int64)
+    k = 0
+    for j in range(n):
+        inside = True
+        for i in range(m):
+            if _turn(xy, ring[i], ring[(i + 1) % m], j) <= tol:
+                inside = False
+                break
+        if not inside:
+            keep[k] = j
+            k += 1
+    return keep[:k].copy()
+
+
+@njit(cache=True)
+def _turn(xy: np.ndarray, a: int, b: int, c: int) -> float:
+    return ((xy[b, 0] - xy[a, 0]) * (xy[c, 1] - xy[a, 1])
+            - (xy[b, 1] - xy[a, 1]) * (xy[c, 0] - xy[a, 0]))
+
+
+def min_area_rect_direction(xy: np.ndarray) -> tuple[float, float]:
+    """The direction (unit, 2-D) of the longer side of the smallest rectangle around ``xy`` (N, 2): over the hull's
+    edges, each edge's rectangle; the first of equal areas (within 1e-15) as the edges go round; (1, 0) when no
+    edge has a length."""
+    xy = np.ascontiguousarray(xy, dtype=np.float64)
+    return _rect_direction(xy, convex_hull(xy))
+
+
+@njit(cache=True)
+def _rect_direction(xy: np.ndarray, hull: np.ndarray) -> tuple[float, float]:
+    h = hull.shape[0]
+    areas = np.empty(h)
+    areas[:] = np.inf
+    du = np.zeros(h)
+    dv = np.zeros(h)
+    ux = np.zeros(h)
+    uy = np.zeros(h)
+    for i in range(h):
+        a, b = hull[i], hull[(i + 1) % h]
+        ex, ey = xy[b, 0] - xy[a, 0], xy[b, 1] - xy[a, 1]
+        length = math.sqrt(ex * ex + ey * ey)
+        if length < 1e-12:
+            continue
+        ux[i], uy[i] = ex / length, ey / length
+        amin = bmin = np.inf
+        amax = bmax = -np.inf
+        for j in range(h):
+            px, py = xy[hull[j], 0], xy[hull[j], 1]
+            s = ux[i] * px + uy[i] * py
+            t = -uy[i] * px + ux[i] * py
+            amin, amax = min(amin, s), max(amax, s)
+            bmin, bmax = min(bmin, t), max(bmax, t)
+        du[i], dv[i] = amax - amin, bmax - bmin
+        areas[i] = du[i] * dv[i]
+    best = areas.min()
+    if not best < np.inf:
+        return 1.0, 0.0
+    for i in range(h):
+        if areas[i] <= best + 1e-15:
+            if du[i] >= dv[i]:
+                return ux[i], uy[i]
+            return -uy[i], ux[i]
+    return 1.0, 0.0
+
+
+@njit(cache=True)
+def box_faces(local: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For a cloud in a box frame, ``local`` (3, N): the tight box's low and high corners, and each point's distance
+    to the nearest face (the fit takes their median)."""
+    n = local.shape[1]
+    lo = np.empty(3)
+    hi = np.empty(3)
+    for k in range(3):
+        lo[k], hi[k] = local[k].min(), local[k].max()
+    dist = np.empty(n)
+    for j in range(n):
+        d = np.inf
+        for k in range(3):
+            d = min(d, min(local[k, j] - lo[k], hi[k] - local[k, j]))
+        dist[j] = d
+    return lo, hi, dist
+
+
+@njit(cache=True)
+def quadric_gram(u: np.ndarray) -> np.ndarray:
+    """M^T M of the design matrix [x², y², xy, z², x, y, z, 1] of the points ``u`` (N, 3), summed point by point
+    rather than built (N x 8): the normal matrix of ``rmdata.axes._upright_ellipsoid``'s algebraic fit."""
+    G = np.zeros((8, 8))
+    row = np.empty(8)
+    for j in range(u.shape[0]):
+        x, y, z = u[j, 0], u[j, 1], u[j, 2]
+        row[0], row[1], row[2], row[3] = x * x, y * y, x * y, z * z
+        row[4], row[5], row[6], row[7] = x, y, z, 1.0
+        for a in range(8):
+            for b in range(a, 8):
+                G[a, b] += row[a] * row[b]
+    for a in range(8):
+        for b in range(a):
+            G[a, b] = G[b, a]
+    return G
+
+
+@njit(cache=True)
+def quadric_distances(u: np.ndarray, A: np.ndarray, c0: np.ndarray, K: float) -> np.ndarray:
+    """Each point's first-order (Sampson) distance to the quadric (u - c0)^T A (u - c0) = K: |q - K| / |grad q|."""
+    n = u.shape[0]
+    dist = np.empty(n)
+    for j in range(n):
+        d0, d1, d2 = u[j, 0] - c0[0], u[j, 1] - c0[1], u[j, 2] - c0[2]
+        g0 = d0 * A[0, 0] + d1 * A[1, 0] + d2 * A[2, 0]
+        g1 = d0 * A[0, 1] + d1 * A[1, 1] + d2 * A[2, 1]
+        g2 = d0 * A[0, 2] + d1 * A[1, 2] + d2 * A[2, 2]
+        grad = 2 * math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+        dist[j] = abs(g0 * d0 + g1 * d1 + g2 * d2 - K) / max(grad, 1e-12)
+    return dist
+
+
+@njit(cache=True)
+def spans(points: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """The extent (max - min) of ``points`` (N, 3) along each row of ``frame`` (3, 3)."""
+    out = np.empty(3)
+    for k in range(3):
+        lo, hi = np.inf, -np.inf
+        for j in range(points.shape[0]):
+            v = points[j, 0] * frame[k, 0] + points[j, 1] * frame[k, 1] + points[j, 2] * frame[k, 2]
+            lo, hi = min(lo, v), max(hi, v)
+        out[k] = hi - lo
+    return out
+
+
+def warm() -> None:
+    """Load (or, the first time on a machine, compile) every kernel now, with the argument types the fit passes:
+    a simulator's start-up pays it (~0.3 s from the cache, a few seconds to compile), not its first rounds."""
+    pts = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.1], [0.0, 1.0, 0.2], [1.0, 1.0, 0.3], [0.5, 0.5, 1.0]])
+    min_area_rect_direction(np.ascontiguousarray(pts[:, :2]))
+    box_faces(np.eye(3) @ np.ascontiguousarray(pts.T))
+    quadric_distances(pts, np.eye(3), np.zeros(3), 1.0)
+    quadric_gram(pts)
+    spans(pts, np.eye(3))
+
+
+__all__ = ["box_faces", "convex_hull", "min_area_rect_direction", "quadric_distances", "quadric_gram", "spans", "warm"]
