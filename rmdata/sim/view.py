@@ -99,8 +99,12 @@ class Outline:
         front = self.depth < self.beside - in_front
         if not front.any():
             return dict.fromkeys(groups, 0.0)
-        ids = self.ids[front]  # the few pixels in front, rather than the whole crop per group
-        return {g: float(np.isin(ids, gids).sum()) / self.n for g, gids in groups.items()}
+        # The few pixels in front, counted per id once; a group's count is the sum over its ids (np.isin per group
+        # cost ~50 us a call on these few pixels).
+        uniq, counts = np.unique(self.ids[front], return_counts=True)
+        per_id = dict(zip(uniq.tolist(), counts.tolist(), strict=True))
+        return {g: float(sum(per_id.get(i, 0) for i in set(np.asarray(gids).ravel().tolist()))) / self.n
+                for g, gids in groups.items()}
 
 
 def outline_cover(mask: np.ndarray, depth: np.ndarray, seg: np.ndarray, groups: Mapping[str, np.ndarray],
