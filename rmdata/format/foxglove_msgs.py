@@ -425,13 +425,29 @@ def check_rounds(scan: McapContent, js: dict[str, dict[int, tuple[int, dict[str,
             problems.append(f"{topic}: {n} messages for {len(users)} rounds")
 
 
+_DECODERS: dict[tuple[str, str, str, bytes], Any] = {}
+
+
+def _image_decoder(message_encoding: str, schema: McapSchema | None) -> Any:
+    """mcap_protobuf's decoder for a channel, kept across files by the schema's content: a DecoderFactory builds
+    the protobuf message classes from the schema's descriptors, ~0.1 ms a file, and every episode file carries the
+    same CompressedImage schema. A schema of other content gets its own entry (at most a few per process)."""
+    if schema is None:
+        return None
+    key = (message_encoding, schema.name, schema.encoding, bytes(schema.data))
+    if key not in _DECODERS:
+        if len(_DECODERS) >= 16:
+            _DECODERS.clear()
+        _DECODERS[key] = DecoderFactory().decoder_for(message_encoding, schema)
+    return _DECODERS[key]
+
+
 def decode_images(scan: McapContent, users: dict[int, tuple[int, dict[str, Any]]],
                   problems: list[str]) -> dict[int, Image]:
     """Decode the protobuf CompressedImages and give each to the round that has its log time."""
     round_at = {t: i for i, (t, _) in users.items()}
     images: dict[int, Image] = {}
     bad: set[int] = set()  # rounds whose image was found but is wrong: reported once, not again as missing
-    factory = DecoderFactory()
     for k, m in enumerate(m for m in scan.messages if scan.topic(m) == IMAGE_TOPIC):
         i = round_at.get(m.log_time)
         desc = None if i is None else users[i][1]["image"]
@@ -441,7 +457,7 @@ def decode_images(scan: McapContent, users: dict[int, tuple[int, dict[str, Any]]
         bad.add(i)
         ch = scan.channels[m.channel_id]
         try:
-            decode = factory.decoder_for(ch.message_encoding, scan.schemas.get(ch.schema_id))
+            decode = _image_decoder(ch.message_encoding, scan.schemas.get(ch.schema_id))
             if decode is None:
                 raise ValueError("not a protobuf channel")
             msg = decode(m.data)

@@ -254,7 +254,7 @@ def write_episode(directory: Path, episode: Episode, partial: Path | None = None
         partial.unlink(missing_ok=True)
         raise
     fsync_path(directory)
-    if partial.parent.resolve() != directory.resolve():
+    if partial.parent != directory and partial.parent.resolve() != directory.resolve():
         fsync_path(partial.parent)
     return final
 
