@@ -1,4 +1,5 @@
-"""The box fit's inner loops over the points (``rmdata.axes``), compiled with numba.
+"""The scene table's inner loops over points and pixels, compiled with numba: the box fit's (``rmdata.axes``) and
+a part's outline in the image (``rmdata.sim.view.Outline``).
 
 A part's fit runs a few dozen small array steps per candidate frame (a 2-D convex hull, a minimum-area rectangle, a
 box's face distances, an ellipsoid's distances); through numpy each step costs its call set-up, a few microseconds,
@@ -225,6 +226,62 @@ def spans(points: np.ndarray, frame: np.ndarray) -> np.ndarray:
     return out
 
 
+@njit(cache=True)
+def outline_ring(mask: np.ndarray, depth: np.ndarray, seg: np.ndarray,
+                 ring: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """A mask's outline in a frame (``rmdata.sim.view.Outline``): the pixels within ``ring`` steps of the mask (4-
+    neighbour, i.e. city-block distance) outside it, counted; and at those with depth > 0, in row order, their
+    segmentation id, their depth, and the largest depth of the mask's pixels within ``ring`` in x and y (the square
+    window), 0 where none. Only the mask's bounding box, widened by 2 ``ring`` + 1, is looked at, as the numpy form
+    cropped to it."""
+    h, w = mask.shape
+    top, bottom, left, right = h, -1, w, -1
+    for y in range(h):
+        for x in range(w):
+            if mask[y, x]:
+                top, bottom = min(top, y), max(bottom, y)
+                left, right = min(left, x), max(right, x)
+    if bottom < 0:
+        return 0, np.zeros(0, seg.dtype), np.zeros(0), np.zeros(0)
+    m = 2 * ring + 1
+    y0, y1 = max(0, top - m), min(h, bottom + m + 1)
+    x0, x1 = max(0, left - m), min(w, right + m + 1)
+    size = (y1 - y0) * (x1 - x0)
+    ids = np.empty(size, seg.dtype)
+    near = np.empty(size)
+    beside = np.empty(size)
+    n = k = 0
+    for y in range(y0, y1):
+        for x in range(x0, x1):
+            if mask[y, x]:
+                continue
+            inside = False
+            for dy in range(-ring, ring + 1):
+                yy = y + dy
+                if yy < y0 or yy >= y1:
+                    continue
+                span = ring - abs(dy)
+                for xx in range(max(x0, x - span), min(x1, x + span + 1)):
+                    if mask[yy, xx]:
+                        inside = True
+                        break
+                if inside:
+                    break
+            if not inside:
+                continue
+            n += 1
+            if not depth[y, x] > 0:
+                continue
+            best = 0.0
+            for yy in range(max(y0, y - ring), min(y1, y + ring + 1)):
+                for xx in range(max(x0, x - ring), min(x1, x + ring + 1)):
+                    if mask[yy, xx] and depth[yy, xx] > best:
+                        best = depth[yy, xx]
+            ids[k], near[k], beside[k] = seg[y, x], depth[y, x], best
+            k += 1
+    return n, ids[:k].copy(), near[:k].copy(), beside[:k].copy()
+
+
 def warm() -> None:
     """Load (or, the first time on a machine, compile) every kernel now, with the argument types the fit passes:
     a simulator's start-up pays it (~0.3 s from the cache, a few seconds to compile), not its first rounds."""
@@ -234,6 +291,12 @@ def warm() -> None:
     quadric_distances(pts, np.eye(3), np.zeros(3), 1.0)
     quadric_gram(pts)
     spans(pts, np.eye(3))
+    mask = np.zeros((8, 8), np.bool_)
+    mask[3:5, 3:5] = True
+    outline_ring(mask, np.ones((8, 8)), np.zeros((8, 8), np.int32), 2)
+    mask.flags.writeable = False  # the simulators' per-frame masks are shared read-only: numba types them apart
+    outline_ring(mask, np.ones((8, 8)), np.zeros((8, 8), np.int32), 2)
 
 
-__all__ = ["box_faces", "convex_hull", "min_area_rect_direction", "quadric_distances", "quadric_gram", "spans", "warm"]
+__all__ = ["box_faces", "convex_hull", "min_area_rect_direction", "outline_ring", "quadric_distances", "quadric_gram",
+           "spans", "warm"]

@@ -10,7 +10,8 @@ so the loop hands it these notes beside the image (``Conversation.seen``) and st
 frame is said: a hider must stand in front of the part by ``IN_FRONT`` (two touching parts at one depth do not
 hide each other), and cover more of its outline than the share that marks a table row as occluded.
 
-Pure numpy/scipy on pixels: no simulator is imported here.
+Pure numpy on pixels, the outline in one compiled pass (``rmdata.fit_kernels.outline_ring``): no simulator is
+imported here.
 """
 
 from __future__ import annotations
@@ -27,45 +28,6 @@ MIN_SEEN_PIXELS = 30  # fewer pixels than this: the camera sees almost none of t
 RING = 2  # px: the outline ring examined around a part's mask
 
 
-def _bounds(mask: np.ndarray) -> tuple[int, int, int, int] | None:
-    """(first row, last row, first column, last column) holding a True, or None for an empty mask."""
-    rows, cols = mask.any(axis=1), mask.any(axis=0)
-    if not rows.any():
-        return None
-    return (int(rows.argmax()), len(rows) - 1 - int(rows[::-1].argmax()),
-            int(cols.argmax()), len(cols) - 1 - int(cols[::-1].argmax()))
-
-
-def _dilate_cross(mask: np.ndarray, iterations: int) -> np.ndarray:
-    """Binary dilation by the 4-neighbour cross, ``iterations`` times, nothing beyond the borders (scipy's
-    ``binary_dilation`` with its default structure and border 0), in slices: the crops here are a few thousand
-    pixels, where scipy's per-call set-up costs more than the work."""
-    out = mask
-    for _ in range(iterations):
-        grown = out.copy()
-        grown[1:] |= out[:-1]
-        grown[:-1] |= out[1:]
-        grown[:, 1:] |= out[:, :-1]
-        grown[:, :-1] |= out[:, 1:]
-        out = grown
-    return out
-
-
-def _max_filter(values: np.ndarray, radius: int) -> np.ndarray:
-    """The maximum over each (2 radius + 1)-square window, over the pixels inside the array: for values >= 0 what
-    scipy's ``grey_dilation(size=2 radius + 1)`` gives (its mirrored border only repeats pixels the window holds
-    anyway). Separable: rows, then columns."""
-    out = values.copy()
-    for k in range(1, radius + 1):
-        np.maximum(out[k:], values[:-k], out=out[k:])
-        np.maximum(out[:-k], values[k:], out=out[:-k])
-    rows = out.copy()
-    for k in range(1, radius + 1):
-        np.maximum(out[:, k:], rows[:, :-k], out=out[:, k:])
-        np.maximum(out[:, :-k], rows[:, k:], out=out[:, :-k])
-    return out
-
-
 class Outline:
     """A part's outline in one frame: the ``ring`` pixels around its mask, and at those with a depth return their
     segmentation id, their depth and the farthest depth of the part's own pixels beside them. Computed once per part
@@ -73,23 +35,11 @@ class Outline:
     and the view notes ask of the same outline with other ids and margins."""
 
     def __init__(self, mask: np.ndarray, depth: np.ndarray, seg: np.ndarray, ring: int = RING) -> None:
-        self.n = 0
-        self.ids = self.depth = self.beside = np.zeros(0)
-        bounds = _bounds(mask)
-        if bounds is None:
-            return
-        m = 2 * ring + 1  # crop to the part's neighbourhood: a part covers a few hundred of 65k pixels
-        y0, y1 = max(0, bounds[0] - m), min(mask.shape[0], bounds[1] + m + 1)
-        x0, x1 = max(0, bounds[2] - m), min(mask.shape[1], bounds[3] + m + 1)
-        mask, depth, seg = mask[y0:y1, x0:x1], depth[y0:y1, x0:x1], seg[y0:y1, x0:x1]
-        outline = _dilate_cross(mask, ring) & ~mask
-        self.n = int(outline.sum())
-        if self.n == 0:
-            return
-        # Depths are >= 0 (0: no return), which _max_filter needs.
-        beside = _max_filter(np.where(mask, depth, 0.0), ring)
-        seen = outline & (depth > 0)
-        self.ids, self.depth, self.beside = seg[seen], depth[seen], beside[seen]
+        # One compiled pass over the mask's neighbourhood (``outline_ring``; tests/sim/test_view.py holds it to
+        # scipy's morphology): numpy's dilation and max filter on the crop took ~0.1 ms a part, in a dozen calls.
+        from rmdata.fit_kernels import outline_ring
+
+        self.n, self.ids, self.depth, self.beside = outline_ring(np.asarray(mask, dtype=np.bool_), depth, seg, ring)
 
     def cover(self, groups: Mapping[str, np.ndarray], in_front: float = IN_FRONT) -> dict[str, float]:
         """Per group of segmentation ids, the share of the outline it covers at least ``in_front`` nearer to the

@@ -75,7 +75,7 @@ def test_occluded_outline_is_the_one_group_cover_with_no_margin():
 
 
 def _scipy_outline_cover(mask, depth, seg, groups, ring, in_front):
-    """outline_cover written with scipy's morphology, as it was: the reference for the slice-based one."""
+    """outline_cover written with scipy's morphology, as it was: the reference for the compiled one."""
     from scipy.ndimage import binary_dilation, grey_dilation
 
     ys, xs = np.nonzero(mask)
