@@ -80,8 +80,16 @@ def timestamp(t_ns: int) -> Timestamp:
 # The scene entities of every round are built in plain float arithmetic: a part takes four rotations and quaternions,
 # and numpy's per-call set-up on 3-vectors cost ~1 ms a round (a fifth of writing an episode).
 
+def _floats3(v) -> list[float]:
+    if isinstance(v, np.ndarray) and v.shape == (3,) and v.dtype == np.float64:
+        return v.tolist()
+    if isinstance(v, tuple) and len(v) == 3:
+        return [float(c) for c in v]
+    return [float(c) for c in np.asarray(v, dtype=np.float64).reshape(3)]
+
+
 def _unit3(v) -> tuple[float, float, float] | None:
-    x, y, z = (float(c) for c in v)
+    x, y, z = v
     n = math.sqrt(x * x + y * y + z * z)
     if not math.isfinite(n) or n < 1e-9:
         return None
@@ -92,14 +100,15 @@ def _cross(a, b) -> tuple[float, float, float]:
     return a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
 
 
-def rotation_xy(x_axis: np.ndarray, y_hint: np.ndarray) -> np.ndarray:
-    """Right-handed rotation matrix (columns = local x, y, z in the world) with local x along ``x_axis`` and local y
-    as close to ``y_hint`` as orthogonality allows; z = x × y. Degenerate input falls back to identity / any
-    perpendicular, because a bad axis in a visualisation must never stop an episode from being stored."""
-    x = _unit3(np.asarray(x_axis, dtype=np.float64).reshape(3))
+_IDENTITY = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+
+
+def _frame_xy(x_axis, y_hint) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+    """The columns (x, y, z) of ``rotation_xy``, as float triples."""
+    x = _unit3(_floats3(x_axis))
     if x is None:
-        return np.eye(3)
-    h = [float(c) for c in np.asarray(y_hint, dtype=np.float64).reshape(3)]
+        return _IDENTITY
+    h = _floats3(y_hint)
     d = h[0] * x[0] + h[1] * x[1] + h[2] * x[2]
     y = _unit3((h[0] - x[0] * d, h[1] - x[1] * d, h[2] - x[2] * d)) if all(map(math.isfinite, h)) else None
     if y is None:
@@ -107,13 +116,20 @@ def rotation_xy(x_axis: np.ndarray, y_hint: np.ndarray) -> np.ndarray:
         k = min(range(3), key=lambda i: abs(x[i]))
         y = _unit3(_cross(x, [1.0 if i == k else 0.0 for i in range(3)]))
         assert y is not None
-    z = _cross(x, y)
-    return np.array([[x[0], y[0], z[0]], [x[1], y[1], z[1]], [x[2], y[2], z[2]]])
+    return x, y, _cross(x, y)
 
 
-def quat_xyzw(R: np.ndarray) -> Quaternion:
-    """Foxglove Quaternion of a rotation matrix (Shepperd's method; R is orthonormal by construction here)."""
-    m = np.asarray(R, dtype=np.float64).tolist()
+def rotation_xy(x_axis: np.ndarray, y_hint: np.ndarray) -> np.ndarray:
+    """Right-handed rotation matrix (columns = local x, y, z in the world) with local x along ``x_axis`` and local y
+    as close to ``y_hint`` as orthogonality allows; z = x × y. Degenerate input falls back to identity / any
+    perpendicular, because a bad axis in a visualisation must never stop an episode from being stored."""
+    return np.array(_frame_xy(x_axis, y_hint)).T
+
+
+def _quat_of_columns(cx, cy, cz) -> Quaternion:
+    """Foxglove Quaternion of the rotation with columns ``cx``, ``cy``, ``cz`` (Shepperd's method; orthonormal by
+    construction here). m[i][j] is row i, column j."""
+    m = ((cx[0], cy[0], cz[0]), (cx[1], cy[1], cz[1]), (cx[2], cy[2], cz[2]))
     tr = m[0][0] + m[1][1] + m[2][2]
     if tr > 0:
         s = 2.0 * math.sqrt(tr + 1.0)
@@ -130,6 +146,12 @@ def quat_xyzw(R: np.ndarray) -> Quaternion:
     return Quaternion(x=x, y=y, z=z, w=w)
 
 
+def quat_xyzw(R: np.ndarray) -> Quaternion:
+    """Foxglove Quaternion of a rotation matrix (Shepperd's method; R is orthonormal by construction here)."""
+    m = np.asarray(R, dtype=np.float64).T.tolist()  # columns
+    return _quat_of_columns(*m)
+
+
 def _vec(v: np.ndarray) -> Vector3:
     return Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
@@ -144,14 +166,13 @@ def part_rotation(part: Part) -> np.ndarray:
     return rotation_xy(part.longitudinal, part.binormal)
 
 
-_UP = np.array([0.0, 0.0, 1.0])
+_UP = (0.0, 0.0, 1.0)
 
 
-def _arrow(origin: np.ndarray, direction: np.ndarray, length: float, rgb: tuple[float, float, float]) -> ArrowPrimitive:
+def _arrow(origin: Vector3, direction: np.ndarray, length: float, rgb: tuple[float, float, float]) -> ArrowPrimitive:
     # A Foxglove arrow points along its local +x, from its pose position (the tail).
-    R = rotation_xy(direction, _UP)
     return ArrowPrimitive(
-        pose=Pose(position=_vec(origin), orientation=quat_xyzw(R)),
+        pose=Pose(position=origin, orientation=_quat_of_columns(*_frame_xy(direction, _UP))),
         shaft_length=0.8 * length, shaft_diameter=0.06 * length,
         head_length=0.2 * length, head_diameter=0.14 * length,
         color=Color(r=rgb[0], g=rgb[1], b=rgb[2], a=1.0),
@@ -164,13 +185,14 @@ def part_entity(part: Part, t_ns: int, colour_index: int = 0) -> SceneEntity:
     # Arrows poke out of the box by a little, and stay visible (>= 3 cm) for thin parts.
     length = max(0.03, 0.5 * max(size) + 0.02)
     r, g, b = PART_COLOURS[colour_index % len(PART_COLOURS)]
+    centre = _vec(part.center)
     cube = CubePrimitive(
-        pose=Pose(position=_vec(part.center), orientation=quat_xyzw(part_rotation(part))),
+        pose=Pose(position=centre, orientation=_quat_of_columns(*_frame_xy(part.longitudinal, part.binormal))),
         size=_vec(size),
         color=Color(r=r, g=g, b=b, a=0.35),
     )
     arrows = [
-        _arrow(part.center, getattr(part, axis), length, rgb) for axis, rgb in AXIS_COLOURS.items()
+        _arrow(centre, getattr(part, axis), length, rgb) for axis, rgb in AXIS_COLOURS.items()
     ]
     return SceneEntity(
         timestamp=timestamp(t_ns), frame_id=WORLD_FRAME, id=part.name, cubes=[cube], arrows=arrows,
