@@ -10,9 +10,9 @@ What ``rmdata.axes`` keeps: the PCA, the small eigen-decompositions and solves (
 medians, the choice among candidate frames and the labelling of the axes. These kernels only compute, with the
 formulas the numpy code had; ``tests/test_fit_kernels.py`` holds them to that code, written out there.
 
-Compiled on first use (~5 s, once per machine: ``rmdata doctor``, which the setup script runs, does it) and cached
+Compiled on first use (~8 s, once per machine: ``rmdata doctor``, which the setup script runs, does it) and cached
 beside this file (numba's ``cache=True``; a read-only install caches in the user's cache folder); a process then
-loads them in ~0.3 s, which ``warm`` makes part of a simulator's start-up.
+loads them in ~0.4 s, which ``warm`` makes part of a simulator's start-up.
 """
 
 from __future__ import annotations
@@ -284,7 +284,7 @@ def outline_ring(mask: np.ndarray, depth: np.ndarray, seg: np.ndarray,
 
 def warm() -> None:
     """Load (or, the first time on a machine, compile) every kernel now, with the argument types the fit passes:
-    a simulator's start-up pays it (~0.3 s from the cache, a few seconds to compile), not its first rounds."""
+    a simulator's start-up pays it (~0.4 s from the cache, ~8 s to compile), not its first rounds."""
     pts = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.1], [0.0, 1.0, 0.2], [1.0, 1.0, 0.3], [0.5, 0.5, 1.0]])
     min_area_rect_direction(np.ascontiguousarray(pts[:, :2]))
     box_faces(np.eye(3) @ np.ascontiguousarray(pts.T))

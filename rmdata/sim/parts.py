@@ -37,7 +37,7 @@ class PartTracker:
 
     def __init__(self) -> None:
         self._last: dict[str, Part] = {}
-        # The box fit's compiled kernels load at the simulator's start (~0.3 s), not in its first round.
+        # The scene table's compiled kernels load at the simulator's start (~0.4 s), not in its first round.
         from rmdata.fit_kernels import warm
 
         warm()
