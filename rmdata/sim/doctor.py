@@ -1,7 +1,8 @@
 """`rmdata doctor`: do the simulators' renderers work here? Says what is missing instead of a SAPIEN or MuJoCo
-traceback. Both are checked: SAPIEN (ManiSkill3) through Vulkan, MuJoCo (MetaWorld) through EGL or OSMesa. The box
-fit's compiled kernels are loaded first (compiled, the first time on a machine: the setup script runs this), so that
-neither a render time here nor a collection's first episode carries their compilation."""
+traceback. Both are checked: SAPIEN (ManiSkill3) through Vulkan, MuJoCo (MetaWorld) through EGL or OSMesa. The scene
+table's compiled kernels (``rmdata.fit_kernels``: box fit, outline) are loaded first, compiled the first time on a
+machine (the setup script runs doctor), so that neither a render time here nor a collection's first episode carries
+their compilation."""
 
 from __future__ import annotations
 
@@ -39,6 +40,6 @@ def check_renderer() -> str:
     mujoco_s = _render_once(MUJOCO_TASK, MUJOCO_GL_HELP)
     backend = select_gl_backend()
     sapien_s = _render_once(DEFAULT_TASK, VULKAN_HELP)
-    return (f"box fit kernels ok: loaded in {kernels_s:.1f} s (compiled once per machine, then cached)\n"
+    return (f"scene table kernels ok: loaded in {kernels_s:.1f} s (compiled once per machine, then cached)\n"
             f"renderer ok: MuJoCo ({backend}): {MUJOCO_TASK} created, reset and rendered in {mujoco_s:.1f} s\n"
             f"renderer ok: SAPIEN (Vulkan): {DEFAULT_TASK} created, reset and rendered in {sapien_s:.1f} s")
