@@ -23,6 +23,15 @@ import numpy as np
 from numba import njit
 
 
+def _compiled(fn):
+    """``fn`` compiled in nopython mode, its machine code cached on disk; where no cache folder is writable (a
+    read-only install without a user cache folder, where numba refuses ``cache=True``), compiled once per process."""
+    try:
+        return njit(cache=True)(fn)
+    except RuntimeError:
+        return njit(fn)
+
+
 def convex_hull(xy: np.ndarray) -> np.ndarray:
     """Indices into ``xy`` (N, 2) of its convex hull's vertices, counter-clockwise from the lowest-leftmost point,
     without points on an edge (Andrew's monotone chain). Fewer than 3 distinct points give those points."""
@@ -32,7 +41,7 @@ def convex_hull(xy: np.ndarray) -> np.ndarray:
     return _chain(xy, cand[np.lexsort((xy[cand, 1], xy[cand, 0]))])
 
 
-@njit(cache=True)
+@_compiled
 def _chain(xy: np.ndarray, order: np.ndarray) -> np.ndarray:
     """The monotone chain over the points ``order`` lists, sorted by x then y."""
     n = order.shape[0]
@@ -57,7 +66,7 @@ def _chain(xy: np.ndarray, order: np.ndarray) -> np.ndarray:
     return hull[:k].copy()
 
 
-@njit(cache=True)
+@_compiled
 def _hull_candidates(xy: np.ndarray) -> np.ndarray:
     """Indices of the points that can be hull vertices: all but those strictly inside the polygon of the extreme
     points along x, y, x + y and x - y (Akl-Toussaint), which the hull contains. Points within rounding of the
@@ -110,7 +119,7 @@ def _hull_candidates(xy: np.ndarray) -> np.ndarray:
     return keep[:k].copy()
 
 
-@njit(cache=True)
+@_compiled
 def _turn(xy: np.ndarray, a: int, b: int, c: int) -> float:
     return ((xy[b, 0] - xy[a, 0]) * (xy[c, 1] - xy[a, 1])
             - (xy[b, 1] - xy[a, 1]) * (xy[c, 0] - xy[a, 0]))
@@ -124,7 +133,7 @@ def min_area_rect_direction(xy: np.ndarray) -> tuple[float, float]:
     return _rect_direction(xy, convex_hull(xy))
 
 
-@njit(cache=True)
+@_compiled
 def _rect_direction(xy: np.ndarray, hull: np.ndarray) -> tuple[float, float]:
     h = hull.shape[0]
     areas = np.empty(h)
@@ -161,7 +170,7 @@ def _rect_direction(xy: np.ndarray, hull: np.ndarray) -> tuple[float, float]:
     return 1.0, 0.0
 
 
-@njit(cache=True)
+@_compiled
 def box_faces(local: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For a cloud in a box frame, ``local`` (3, N): the tight box's low and high corners, and each point's distance
     to the nearest face (the fit takes their median)."""
@@ -179,7 +188,7 @@ def box_faces(local: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return lo, hi, dist
 
 
-@njit(cache=True)
+@_compiled
 def quadric_gram(u: np.ndarray) -> np.ndarray:
     """M^T M of the design matrix [x², y², xy, z², x, y, z, 1] of the points ``u`` (N, 3), summed point by point
     rather than built (N x 8): the normal matrix of ``rmdata.axes._upright_ellipsoid``'s algebraic fit."""
@@ -198,7 +207,7 @@ def quadric_gram(u: np.ndarray) -> np.ndarray:
     return G
 
 
-@njit(cache=True)
+@_compiled
 def quadric_distances(u: np.ndarray, A: np.ndarray, c0: np.ndarray, K: float) -> np.ndarray:
     """Each point's first-order (Sampson) distance to the quadric (u - c0)^T A (u - c0) = K: |q - K| / |grad q|."""
     n = u.shape[0]
@@ -213,7 +222,7 @@ def quadric_distances(u: np.ndarray, A: np.ndarray, c0: np.ndarray, K: float) ->
     return dist
 
 
-@njit(cache=True)
+@_compiled
 def spans(points: np.ndarray, frame: np.ndarray) -> np.ndarray:
     """The extent (max - min) of ``points`` (N, 3) along each row of ``frame`` (3, 3)."""
     out = np.empty(3)
@@ -226,7 +235,7 @@ def spans(points: np.ndarray, frame: np.ndarray) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
+@_compiled
 def outline_ring(mask: np.ndarray, depth: np.ndarray, seg: np.ndarray,
                  ring: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
     """A mask's outline in a frame (``rmdata.sim.view.Outline``): the pixels within ``ring`` steps of the mask (4-
