@@ -121,25 +121,12 @@ def _median(x: np.ndarray) -> float:
     return float((p[h - 1] + p[h]) / 2)
 
 
-def _min_area_rect_axis(centered: np.ndarray, normal: np.ndarray) -> np.ndarray:
-    """Direction of the longer side of the smallest rectangle around the points projected on the plane ⟂ normal."""
-    from rmdata.fit_kernels import min_area_rect_direction
-
-    e1 = cross3(normal, [1.0, 0.0, 0.0])
-    if np.linalg.norm(e1) < 1e-6:
-        e1 = cross3(normal, [0.0, 1.0, 0.0])
-    e1 /= np.linalg.norm(e1)
-    e2 = cross3(normal, e1)
-    dx, dy = min_area_rect_direction(centered @ np.stack([e1, e2], axis=1))
-    return dx * e1 + dy * e2
-
-
 def _rect_frame(centered: np.ndarray, normal: np.ndarray) -> np.ndarray:
-    """Rows: the minimum-area rectangle's long side, its short side, the normal."""
-    a = _min_area_rect_axis(centered, normal)
-    a = a - normal * float(a @ normal)
-    a /= np.linalg.norm(a)
-    return np.stack([a, cross3(normal, a), normal])
+    """Rows: the minimum-area rectangle's long side, its short side, the normal (``fit_kernels.rect_frame``: the
+    projection on the plane ⟂ normal, its hull and the rectangles over the hull's edges, in one compiled call)."""
+    from rmdata.fit_kernels import rect_frame
+
+    return rect_frame(centered, np.ascontiguousarray(normal, dtype=np.float64))
 
 
 class _Box:

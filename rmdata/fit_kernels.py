@@ -36,9 +36,7 @@ def convex_hull(xy: np.ndarray) -> np.ndarray:
     """Indices into ``xy`` (N, 2) of its convex hull's vertices, counter-clockwise from the lowest-leftmost point,
     without points on an edge (Andrew's monotone chain). Fewer than 3 distinct points give those points."""
     xy = np.ascontiguousarray(xy, dtype=np.float64)
-    cand = _hull_candidates(xy)
-    # Sorted by x, then y (numpy's sort: numba's compiles for seconds).
-    return _chain(xy, cand[np.lexsort((xy[cand, 1], xy[cand, 0]))])
+    return _chain(xy, _sorted_xy(xy, _hull_candidates(xy)))
 
 
 @_compiled
@@ -189,6 +187,68 @@ def box_faces(local: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 @_compiled
+def _sorted_xy(xy: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """``idx`` ordered by x, then y, of ``xy`` (a bottom-up merge sort: numba's own argsort compiles for seconds)."""
+    n = idx.shape[0]
+    a = idx.copy()
+    b = np.empty_like(a)
+    width = 1
+    while width < n:
+        for lo in range(0, n, 2 * width):
+            mid, hi = min(lo + width, n), min(lo + 2 * width, n)
+            i, j, k = lo, mid, lo
+            while i < mid and j < hi:
+                p, q = a[i], a[j]
+                if xy[q, 0] < xy[p, 0] or (xy[q, 0] == xy[p, 0] and xy[q, 1] < xy[p, 1]):
+                    b[k] = q
+                    j += 1
+                else:
+                    b[k] = p
+                    i += 1
+                k += 1
+            while i < mid:
+                b[k] = a[i]
+                i += 1
+                k += 1
+            while j < hi:
+                b[k] = a[j]
+                j += 1
+                k += 1
+        a, b = b, a
+        width *= 2
+    return a
+
+
+@_compiled
+def rect_frame(centered: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """The frame (rows) of the minimum-area rectangle around the points ``centered`` (N, 3) projected on the plane
+    perpendicular to ``normal`` (unit): its long side, its short side (normal x long side), the normal; the
+    rectangle as ``min_area_rect_direction`` finds it, in one call."""
+    n0, n1, n2 = normal[0], normal[1], normal[2]
+    e1 = np.array([n1 * 0.0 - n2 * 0.0, n2 * 1.0 - n0 * 0.0, n0 * 0.0 - n1 * 1.0])  # normal x (1, 0, 0)
+    if math.sqrt(e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2]) < 1e-6:
+        e1 = np.array([n1 * 0.0 - n2 * 1.0, n2 * 0.0 - n0 * 0.0, n0 * 1.0 - n1 * 0.0])  # normal x (0, 1, 0)
+    e1 /= math.sqrt(e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2])
+    e2 = np.array([n1 * e1[2] - n2 * e1[1], n2 * e1[0] - n0 * e1[2], n0 * e1[1] - n1 * e1[0]])
+    m = centered.shape[0]
+    xy = np.empty((m, 2))
+    for j in range(m):
+        p0, p1, p2 = centered[j, 0], centered[j, 1], centered[j, 2]
+        xy[j, 0] = p0 * e1[0] + p1 * e1[1] + p2 * e1[2]
+        xy[j, 1] = p0 * e2[0] + p1 * e2[1] + p2 * e2[2]
+    hull = _chain(xy, _sorted_xy(xy, _hull_candidates(xy)))
+    dx, dy = _rect_direction(xy, hull)
+    a = dx * e1 + dy * e2
+    a = a - normal * (a[0] * n0 + a[1] * n1 + a[2] * n2)
+    a /= math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+    frame = np.empty((3, 3))
+    frame[0] = a
+    frame[1, 0], frame[1, 1], frame[1, 2] = n1 * a[2] - n2 * a[1], n2 * a[0] - n0 * a[2], n0 * a[1] - n1 * a[0]
+    frame[2] = normal
+    return frame
+
+
+@_compiled
 def quadric_gram(u: np.ndarray) -> np.ndarray:
     """M^T M of the design matrix [x², y², xy, z², x, y, z, 1] of the points ``u`` (N, 3), summed point by point
     rather than built (N x 8): the normal matrix of ``rmdata.axes._upright_ellipsoid``'s algebraic fit."""
@@ -296,6 +356,7 @@ def warm() -> None:
     a simulator's start-up pays it (~0.4 s from the cache, ~8 s to compile), not its first rounds."""
     pts = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.1], [0.0, 1.0, 0.2], [1.0, 1.0, 0.3], [0.5, 0.5, 1.0]])
     min_area_rect_direction(np.ascontiguousarray(pts[:, :2]))
+    rect_frame(pts, np.array([0.0, 0.0, 1.0]))
     box_faces(np.eye(3) @ np.ascontiguousarray(pts.T))
     quadric_distances(pts, np.eye(3), np.zeros(3), 1.0)
     quadric_gram(pts)
@@ -308,4 +369,4 @@ def warm() -> None:
 
 
 __all__ = ["box_faces", "convex_hull", "min_area_rect_direction", "outline_ring", "quadric_distances", "quadric_gram",
-           "spans", "warm"]
+           "rect_frame", "spans", "warm"]

@@ -82,6 +82,35 @@ def test_min_area_rect_direction_gives_qhulls_rectangle():
         assert abs(float(d @ ref)) == pytest.approx(1.0, abs=1e-9) or along == pytest.approx(across, rel=1e-9)
 
 
+def test_rect_frame_is_the_minimum_area_rectangle_around_the_projected_points():
+    rng = np.random.default_rng(5)
+    for normal in (UP, np.array([0.0, 1.0, 0.0]), np.array([1.0, 0.0, 0.0]), rng.normal(size=3)):
+        normal = normal / np.linalg.norm(normal)
+        for xy2 in _clouds(rng):
+            pts = np.c_[xy2, rng.normal(size=len(xy2)) * 0.01] @ np.linalg.qr(rng.normal(size=(3, 3)))[0]
+            centered = np.ascontiguousarray(pts - pts.mean(axis=0))
+            frame = K.rect_frame(centered, normal)
+            assert np.allclose(frame @ frame.T, np.eye(3), atol=1e-12) and np.allclose(frame[2], normal)
+            assert np.allclose(np.cross(frame[2], frame[0]), frame[1], atol=1e-12)
+            e1 = np.cross(normal, [1.0, 0.0, 0.0]) if np.linalg.norm(np.cross(normal, [1.0, 0.0, 0.0])) >= 1e-6 \
+                else np.cross(normal, [0.0, 1.0, 0.0])
+            e1 /= np.linalg.norm(e1)
+            xy = centered @ np.stack([e1, np.cross(normal, e1)], axis=1)
+            _, area = _reference_rect(xy)
+            along, across = np.ptp(centered @ frame[0]), np.ptp(centered @ frame[1])
+            assert along * across == pytest.approx(area, rel=1e-9, abs=1e-18) and along >= across * (1 - 1e-12)
+
+
+def test_the_hull_sort_is_numpys_lexicographic_order():
+    rng = np.random.default_rng(6)
+    for xy in _clouds(rng):
+        xy = np.ascontiguousarray(xy)
+        idx = np.arange(len(xy))
+        got = K._sorted_xy(xy, idx)
+        want = np.lexsort((xy[:, 1], xy[:, 0]))
+        assert np.array_equal(xy[got], xy[want])
+
+
 def test_min_area_rect_direction_without_an_edge():
     assert K.min_area_rect_direction(np.zeros((4, 2))) == (1.0, 0.0)
 
