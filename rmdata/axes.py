@@ -142,7 +142,13 @@ class _Box:
         self.lo, self.hi, dist = box_faces(frame @ rows)
         self.face_dist = _median(dist)
         self.ext = self.hi - self.lo
-        self.volume = float(np.prod(np.maximum(self.ext, 1e-3)))  # a flat sheet still compares by its area
+
+    @property
+    def volume(self) -> float:
+        """The box's volume, each extent at least 1 mm: a flat sheet still compares by its area (asked only where a
+        prior box is compared; numpy's product, in its order)."""
+        e0, e1, e2 = (max(float(e), 1e-3) for e in self.ext)
+        return e0 * e1 * e2
 
 
 def _candidate_frames(centered: np.ndarray, evals: np.ndarray, evecs: np.ndarray) -> list[np.ndarray]:
@@ -159,14 +165,19 @@ def _candidate_frames(centered: np.ndarray, evals: np.ndarray, evecs: np.ndarray
     return [gravity, pca, _rect_frame(centered, evecs[:, 0])]
 
 
-def _upright_ellipsoid(centered: np.ndarray, box: _Box) -> tuple[np.ndarray, np.ndarray, np.ndarray, float] | None:
+def _upright_ellipsoid(centered: np.ndarray, box: _Box,
+                       within: float = np.inf) -> tuple[np.ndarray, np.ndarray, np.ndarray, float] | None:
     """An ellipsoid with a vertical axis fit to the points: (frame rows, centre, extents, median distance of the
     points to its surface), or None when the points do not describe one (a flat face, a box's corner).
 
     Algebraic fit a x² + b y² + c xy + d z² + e x + f y + g z + h = 0 (the null vector of the design matrix), its
     distances first-order (Sampson). The in-plane axes are the quadric's, or the box's where it is round in plane
-    (a ball: every yaw fits; the box's frame is the one the tracker keeps)."""
+    (a ball: every yaw fits; the box's frame is the one the tracker keeps). ``within``: the caller's bound on that
+    distance; an ellipsoid no closer is None at once (a distance is >= 0: a bound of 0 rules out every one)."""
     from rmdata.fit_kernels import quadric_distances, quadric_gram, spans
+
+    if not within > 0:
+        return None
 
     s = float(box.ext.max())
     u = centered / s  # unit scale: a conditioned design matrix
@@ -182,6 +193,8 @@ def _upright_ellipsoid(centered: np.ndarray, box: _Box) -> tuple[np.ndarray, np.
     if K <= 0:
         return None
     dist = _median(quadric_distances(u, A, c0, K)) * s
+    if not dist < within:
+        return None  # the caller takes an ellipsoid only this close: its box and checks need not be worked out
     vertical = bool(abs(box.frame[:, 2]).max() > 1 - 1e-9)
     if vertical and plane.max() <= TIE_RATIO ** 2 * plane.min():
         frame = box.frame.copy()
@@ -371,8 +384,9 @@ def part_from_points(name: str, points: np.ndarray, *, source: str = "points", p
         if kept.face_dist <= box.face_dist + FACE_TOL and kept.volume <= PRIOR_VOLUME_GAIN * box.volume:
             box = kept
     frame, center, ext = box.frame, mean + box.frame.T @ ((box.lo + box.hi) / 2), box.ext
-    round_fit = _upright_ellipsoid(centered, box) if len(pts) >= ELLIPSOID_MIN_POINTS else None
-    if round_fit is not None and round_fit[3] < ELLIPSOID_GAIN * box.face_dist:
+    limit = ELLIPSOID_GAIN * box.face_dist
+    round_fit = _upright_ellipsoid(centered, box, limit) if len(pts) >= ELLIPSOID_MIN_POINTS else None
+    if round_fit is not None and round_fit[3] < limit:
         frame, center, ext = round_fit[0], mean + round_fit[1], round_fit[2]
     elif (section := _round_section(centered, box)) is not None:  # it holds only a circle closer than the faces
         center, ext = mean + box.frame.T @ section[0], section[1]
