@@ -405,9 +405,13 @@ def follow_prior(prior: Part, part: Part) -> Part:
 
 def share_inside(points: np.ndarray, part: Part, margin: float) -> float:
     """Share of the points within ``margin`` (m) of the inside of the part's box."""
+    from rmdata.fit_kernels import share_in_box
+
+    pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+    if not len(pts):
+        return 0.0
     frame = np.stack([part.longitudinal, part.binormal, part.normal])
-    local = np.abs((np.asarray(points, dtype=np.float64) - part.center) @ frame.T)
-    return float(np.mean(np.all(local <= np.asarray(part.size) / 2 + margin, axis=1))) if len(local) else 0.0
+    return share_in_box(pts, np.array(part.center), frame, np.asarray(part.size) / 2 + margin)
 
 
 def part_from_box(name: str, points: np.ndarray, R: np.ndarray, source: str = "mesh") -> Part:

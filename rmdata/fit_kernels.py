@@ -249,6 +249,23 @@ def rect_frame(centered: np.ndarray, normal: np.ndarray) -> np.ndarray:
 
 
 @_compiled
+def share_in_box(points: np.ndarray, center: np.ndarray, frame: np.ndarray, half: np.ndarray) -> float:
+    """Share of ``points`` (N, 3; N > 0) whose offset from ``center`` lies within ``half`` along each row of
+    ``frame`` (``rmdata.axes.share_inside``)."""
+    n = points.shape[0]
+    inside = 0
+    for j in range(n):
+        d0, d1, d2 = points[j, 0] - center[0], points[j, 1] - center[1], points[j, 2] - center[2]
+        ok = True
+        for k in range(3):
+            if not abs(d0 * frame[k, 0] + d1 * frame[k, 1] + d2 * frame[k, 2]) <= half[k]:
+                ok = False
+                break
+        inside += ok
+    return inside / n
+
+
+@_compiled
 def quadric_gram(u: np.ndarray) -> np.ndarray:
     """M^T M of the design matrix [x², y², xy, z², x, y, z, 1] of the points ``u`` (N, 3), summed point by point
     rather than built (N x 8): the normal matrix of ``rmdata.axes._upright_ellipsoid``'s algebraic fit."""
@@ -361,6 +378,7 @@ def warm() -> None:
     quadric_distances(pts, np.eye(3), np.zeros(3), 1.0)
     quadric_gram(pts)
     spans(pts, np.eye(3))
+    share_in_box(pts, np.zeros(3), np.eye(3), np.ones(3))
     mask = np.zeros((8, 8), np.bool_)
     mask[3:5, 3:5] = True
     outline_ring(mask, np.ones((8, 8)), np.zeros((8, 8), np.int32), 2)
@@ -369,4 +387,4 @@ def warm() -> None:
 
 
 __all__ = ["box_faces", "convex_hull", "min_area_rect_direction", "outline_ring", "quadric_distances", "quadric_gram",
-           "rect_frame", "spans", "warm"]
+           "rect_frame", "share_in_box", "spans", "warm"]

@@ -197,3 +197,22 @@ def test_upright_ellipsoid_equals_numpy(case):
         assert np.allclose(got[0], want[0], atol=1e-12)
         assert np.allclose(got[1], want[1], atol=1e-12) and np.allclose(got[2], want[2], rtol=1e-12)
         assert got[3] == pytest.approx(want[3], rel=1e-12, abs=1e-15)
+
+
+def test_share_inside_counts_as_numpy():
+    from rmdata.axes import share_inside
+    from rmdata.records import Part
+
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        l = rng.normal(size=3)
+        l /= np.linalg.norm(l)
+        n = rng.normal(size=3)
+        n -= l * (n @ l)
+        n /= np.linalg.norm(n)
+        p = Part("p", rng.normal(size=3) * 0.1, np.abs(rng.normal(size=3)) * 0.1, l, n, np.cross(l, n))
+        pts = p.center + rng.normal(size=(int(rng.integers(1, 400)), 3)) * 0.06
+        local = np.abs((pts - p.center) @ np.stack([p.longitudinal, p.binormal, p.normal]).T)
+        want = float(np.mean(np.all(local <= np.asarray(p.size) / 2 + 0.003, axis=1)))
+        assert share_inside(pts, p, 0.003) == want
+    assert share_inside(np.zeros((0, 3)), p, 0.003) == 0.0
