@@ -314,21 +314,24 @@ def spans(points: np.ndarray, frame: np.ndarray) -> np.ndarray:
 
 @_compiled
 def outline_ring(mask: np.ndarray, depth: np.ndarray, seg: np.ndarray,
-                 ring: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+                 ring: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, int, bool]:
     """A mask's outline in a frame (``rmdata.sim.view.Outline``): the pixels within ``ring`` steps of the mask (4-
     neighbour, i.e. city-block distance) outside it, counted; and at those with depth > 0, in row order, their
     segmentation id, their depth, and the largest depth of the mask's pixels within ``ring`` in x and y (the square
     window), 0 where none. Only the mask's bounding box, widened by 2 ``ring`` + 1, is looked at, as the numpy form
-    cropped to it."""
+    cropped to it. Also, from the same pass: the mask's pixel count, and whether it touches the image's border."""
     h, w = mask.shape
     top, bottom, left, right = h, -1, w, -1
+    area = 0
     for y in range(h):
         for x in range(w):
             if mask[y, x]:
+                area += 1
                 top, bottom = min(top, y), max(bottom, y)
                 left, right = min(left, x), max(right, x)
     if bottom < 0:
-        return 0, np.zeros(0, seg.dtype), np.zeros(0), np.zeros(0)
+        return 0, np.zeros(0, seg.dtype), np.zeros(0), np.zeros(0), 0, False
+    border = top == 0 or left == 0 or bottom == h - 1 or right == w - 1
     m = 2 * ring + 1
     y0, y1 = max(0, top - m), min(h, bottom + m + 1)
     x0, x1 = max(0, left - m), min(w, right + m + 1)
@@ -365,7 +368,7 @@ def outline_ring(mask: np.ndarray, depth: np.ndarray, seg: np.ndarray,
                         best = depth[yy, xx]
             ids[k], near[k], beside[k] = seg[y, x], depth[y, x], best
             k += 1
-    return n, ids[:k].copy(), near[:k].copy(), beside[:k].copy()
+    return n, ids[:k].copy(), near[:k].copy(), beside[:k].copy(), area, border
 
 
 def warm() -> None:

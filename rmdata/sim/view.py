@@ -16,6 +16,7 @@ imported here.
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Callable, Iterable, Mapping
 
 import numpy as np
@@ -39,7 +40,8 @@ class Outline:
         # scipy's morphology): numpy's dilation and max filter on the crop took ~0.1 ms a part, in a dozen calls.
         from rmdata.fit_kernels import outline_ring
 
-        self.n, self.ids, self.depth, self.beside = outline_ring(np.asarray(mask, dtype=np.bool_), depth, seg, ring)
+        self.n, self.ids, self.depth, self.beside, self.area, self.border = outline_ring(
+            np.asarray(mask, dtype=np.bool_), depth, seg, ring)  # area: the mask's pixels; border: it touches one
 
     def cover(self, groups: Mapping[str, np.ndarray], in_front: float = IN_FRONT) -> dict[str, float]:
         """Per group of segmentation ids, the share of the outline it covers at least ``in_front`` nearer to the
@@ -50,9 +52,8 @@ class Outline:
         if not front.any():
             return dict.fromkeys(groups, 0.0)
         # The few pixels in front, counted per id once; a group's count is the sum over its ids (np.isin per group
-        # cost ~50 us a call on these few pixels).
-        uniq, counts = np.unique(self.ids[front], return_counts=True)
-        per_id = dict(zip(uniq.tolist(), counts.tolist(), strict=True))
+        # cost ~50 us a call on these few pixels, np.unique ~20 us).
+        per_id = Counter(self.ids[front].tolist())
         return {g: float(sum(per_id.get(i, 0) for i in set(np.asarray(gids).ravel().tolist()))) / self.n
                 for g, gids in groups.items()}
 
@@ -80,8 +81,8 @@ def touches_border(mask: np.ndarray) -> bool:
 
 def is_occluded(mask: np.ndarray, depth: np.ndarray, seg: np.ndarray, occluder_ids,
                 outline: Outline | None = None) -> bool:
-    return touches_border(mask) or occluded_outline(mask, depth, seg, occluder_ids,
-                                                    outline=outline) > OCCLUDED_OUTLINE
+    outline = outline if outline is not None else Outline(mask, depth, seg)
+    return outline.border or occluded_outline(mask, depth, seg, occluder_ids, outline=outline) > OCCLUDED_OUTLINE
 
 
 def _same_object(a: str, b: str) -> bool:
@@ -105,15 +106,15 @@ def view_notes(depth: np.ndarray, seg: np.ndarray, parts: Mapping[str, np.ndarra
         if name in held:
             notes.append(f"the {name} is held between the gripper's fingers")
         mask = masks[name] if masks is not None else np.isin(seg, ids)
-        if int(mask.sum()) < MIN_SEEN_PIXELS:
+        outline = outline_of(name) if outline_of is not None else Outline(mask, depth, seg)
+        if outline.area < MIN_SEEN_PIXELS:
             notes.append(f"the camera sees almost none of the {name}")
             continue
         groups = {"the gripper": gripper_ids, "the robot arm": arm_ids}
         groups.update({f"the {o}": oids for o, oids in parts.items() if o != name and not _same_object(o, name)})
-        outline = outline_of(name) if outline_of is not None else Outline(mask, depth, seg)
         cover = outline.cover({g: np.asarray(i) for g, i in groups.items() if len(i)})
         notes.extend(f"{who} hides part of the {name}" for who, share in cover.items() if share > OCCLUDED_OUTLINE)
-        if touches_border(mask):
+        if outline.border:
             notes.append(f"the {name} runs off the edge of the image")
     return tuple(notes)
 

@@ -32,7 +32,7 @@ from rmdata.records import GoalPose, GripperPose, Outcome, Part, SceneInfo
 from rmdata.sim.parts import ExactBoxes, PartTracker
 from rmdata.sim.rendering import VULKAN_HELP
 from rmdata.sim.simulator import Observation, TaskInfo, deproject
-from rmdata.sim.view import OCCLUDED_OUTLINE, occluded_outline, touches_border
+from rmdata.sim.view import OCCLUDED_OUTLINE, occluded_outline
 
 __all__ = ["ManiSkillSim", "ManiSkillTask", "collision_vertices", "occluded_outline", "task_success"]
 
@@ -351,8 +351,9 @@ class ManiSkillSim(ExactBoxes):
         others = np.array([i for n, i in ids.items() if n != name], dtype=np.int64)
         robot = self._robot_ids()
         # is_occluded's cover (robot and other parts) and the robot's alone, from one pass over the outline
-        cover = self._outline(obs, name).cover({"any": np.concatenate([robot, others]), "robot": robot}, in_front=0.0)
-        occluded = touches_border(mask) or cover["any"] > OCCLUDED_OUTLINE
+        outline = self._outline(obs, name)
+        cover = outline.cover({"any": np.concatenate([robot, others]), "robot": robot}, in_front=0.0)
+        occluded = outline.border or cover["any"] > OCCLUDED_OUTLINE
         try:
             part = self._tracker.from_points(name, pts, occluded)
         except DegenerateCloudError:
