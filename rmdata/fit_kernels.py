@@ -10,7 +10,7 @@ What ``rmdata.axes`` keeps: the PCA, the small eigen-decompositions and solves (
 medians, the choice among candidate frames and the labelling of the axes. These kernels only compute, with the
 formulas the numpy code had; ``tests/test_fit_kernels.py`` holds them to that code, written out there.
 
-Compiled on first use (~8 s, once per machine: ``rmdata doctor``, which the setup script runs, does it) and cached
+Compiled on first use (~8-12 s, once per machine: ``rmdata doctor``, which the setup script runs, does it) and cached
 beside this file (numba's ``cache=True``; a read-only install caches in the user's cache folder); a process then
 loads them in ~0.4 s, which ``warm`` makes part of a simulator's start-up.
 """
