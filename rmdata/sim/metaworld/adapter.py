@@ -168,6 +168,9 @@ class MetaWorldSim(ExactBoxes):
         self._main_collision = {g for g in range(model.ngeom) if model.geom_bodyid[g] == model.body(main.body).id
                                 and (model.geom_contype[g] or model.geom_conaffinity[g])}
         self._pads = (model.geom("leftpad_geom").id, model.geom("rightpad_geom").id)
+        # MetaWorld's tcp_center, by site index: its property looks both sites up by name on every call (~65 us),
+        # and the closed loop reads it every physics step.
+        self._tcp_sites = (model.site("rightEndEffector").id, model.site("leftEndEffector").id)
         # What can hide a part: the arm (every geom of the body tree the fingers hang from) and the other parts.
         robot_root = model.body_rootid[model.geom_bodyid[self._pads[0]]]
         robot = [g for g in range(model.ngeom) if model.body_rootid[model.geom_bodyid[g]] == robot_root]
@@ -204,7 +207,8 @@ class MetaWorldSim(ExactBoxes):
         return self._env.data
 
     def _tcp(self) -> np.ndarray:
-        return np.asarray(self._env.tcp_center, dtype=np.float64).copy()
+        xpos = self._data.site_xpos
+        return (xpos[self._tcp_sites[0]] + xpos[self._tcp_sites[1]]) / 2.0  # tcp_center's sum, in its order
 
     def _finger_gap(self) -> float:
         d = self._data
