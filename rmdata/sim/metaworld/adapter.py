@@ -227,11 +227,16 @@ class MetaWorldSim(ExactBoxes):
     def grasped(self) -> bool:
         """Both finger pads press on the manipulated part."""
         d = self._data
+        n = d.ncon
+        if n == 0:
+            return False
+        # The contact list's fields as arrays, once (a struct per contact cost ~6 us each).
+        con = d.contact
+        force = d.efc_force[con.efc_address[:n]]
         touching = set()
-        for i in range(d.ncon):
-            c = d.contact[i]
-            pair = {int(c.geom1), int(c.geom2)}
-            if pair & self._main_collision and d.efc_force[c.efc_address] > 0:
+        for a, b, f in zip(con.geom1[:n].tolist(), con.geom2[:n].tolist(), force.tolist(), strict=True):
+            pair = {a, b}
+            if pair & self._main_collision and f > 0:
                 touching |= pair & set(self._pads)
         return len(touching) == 2
 
