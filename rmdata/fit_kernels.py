@@ -324,39 +324,53 @@ def outline_ring(mask: np.ndarray, depth: np.ndarray, seg: np.ndarray,
     top, bottom, left, right = h, -1, w, -1
     area = 0
     for y in range(h):
-        for x in range(w):
-            if mask[y, x]:
-                area += 1
-                top, bottom = min(top, y), max(bottom, y)
-                left, right = min(left, x), max(right, x)
+        count = 0
+        for x in range(w):  # no branch: the compiler vectorises it, and most rows hold none of the part
+            count += mask[y, x]
+        if count == 0:
+            continue
+        area += count
+        top, bottom = min(top, y), y
+        first, last = 0, w - 1
+        while not mask[y, first]:
+            first += 1
+        while not mask[y, last]:
+            last -= 1
+        left, right = min(left, first), max(right, last)
     if bottom < 0:
         return 0, np.zeros(0, seg.dtype), np.zeros(0), np.zeros(0), 0, False
     border = top == 0 or left == 0 or bottom == h - 1 or right == w - 1
     m = 2 * ring + 1
     y0, y1 = max(0, top - m), min(h, bottom + m + 1)
     x0, x1 = max(0, left - m), min(w, right + m + 1)
-    size = (y1 - y0) * (x1 - x0)
-    ids = np.empty(size, seg.dtype)
-    near = np.empty(size)
-    beside = np.empty(size)
+    H, W = y1 - y0, x1 - x0
+    # The ring: the crop's mask dilated ``ring`` times by the 4-neighbour cross (branch-free passes), less the mask.
+    grown = np.empty((H, W), np.bool_)
+    for y in range(H):
+        for x in range(W):
+            grown[y, x] = mask[y0 + y, x0 + x]
+    prev = np.empty_like(grown)
+    for _ in range(ring):
+        prev[:] = grown
+        for y in range(H):
+            for x in range(W):
+                v = prev[y, x]
+                if y > 0:
+                    v |= prev[y - 1, x]
+                if y < H - 1:
+                    v |= prev[y + 1, x]
+                if x > 0:
+                    v |= prev[y, x - 1]
+                if x < W - 1:
+                    v |= prev[y, x + 1]
+                grown[y, x] = v
+    ids = np.empty(H * W, seg.dtype)
+    near = np.empty(H * W)
+    beside = np.empty(H * W)
     n = k = 0
     for y in range(y0, y1):
         for x in range(x0, x1):
-            if mask[y, x]:
-                continue
-            inside = False
-            for dy in range(-ring, ring + 1):
-                yy = y + dy
-                if yy < y0 or yy >= y1:
-                    continue
-                span = ring - abs(dy)
-                for xx in range(max(x0, x - span), min(x1, x + span + 1)):
-                    if mask[yy, xx]:
-                        inside = True
-                        break
-                if inside:
-                    break
-            if not inside:
+            if mask[y, x] or not grown[y - y0, x - x0]:
                 continue
             n += 1
             if not depth[y, x] > 0:
