@@ -314,12 +314,13 @@ def spans(points: np.ndarray, frame: np.ndarray) -> np.ndarray:
 
 @_compiled
 def outline_ring(mask: np.ndarray, depth: np.ndarray, seg: np.ndarray,
-                 ring: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, int, bool]:
+                 ring: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, int, bool, tuple[int, int, int, int]]:
     """A mask's outline in a frame (``rmdata.sim.view.Outline``): the pixels within ``ring`` steps of the mask (4-
     neighbour, i.e. city-block distance) outside it, counted; and at those with depth > 0, in row order, their
     segmentation id, their depth, and the largest depth of the mask's pixels within ``ring`` in x and y (the square
     window), 0 where none. Only the mask's bounding box, widened by 2 ``ring`` + 1, is looked at, as the numpy form
-    cropped to it. Also, from the same pass: the mask's pixel count, and whether it touches the image's border."""
+    cropped to it. Also, from the same pass: the mask's pixel count, whether it touches the image's border, and its
+    bounding box (first row, last row + 1, first column, last column + 1; all 0 for an empty mask)."""
     h, w = mask.shape
     top, bottom, left, right = h, -1, w, -1
     area = 0
@@ -338,7 +339,7 @@ def outline_ring(mask: np.ndarray, depth: np.ndarray, seg: np.ndarray,
             last -= 1
         left, right = min(left, first), max(right, last)
     if bottom < 0:
-        return 0, np.zeros(0, seg.dtype), np.zeros(0), np.zeros(0), 0, False
+        return 0, np.zeros(0, seg.dtype), np.zeros(0), np.zeros(0), 0, False, (0, 0, 0, 0)
     border = top == 0 or left == 0 or bottom == h - 1 or right == w - 1
     m = 2 * ring + 1
     y0, y1 = max(0, top - m), min(h, bottom + m + 1)
@@ -382,7 +383,7 @@ def outline_ring(mask: np.ndarray, depth: np.ndarray, seg: np.ndarray,
                         best = depth[yy, xx]
             ids[k], near[k], beside[k] = seg[y, x], depth[y, x], best
             k += 1
-    return n, ids[:k].copy(), near[:k].copy(), beside[:k].copy(), area, border
+    return n, ids[:k].copy(), near[:k].copy(), beside[:k].copy(), area, border, (top, bottom + 1, left, right + 1)
 
 
 def warm() -> None:

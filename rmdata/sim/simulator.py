@@ -104,16 +104,22 @@ def encode_image(rgb: np.ndarray, fmt: str = "jpeg", quality: int = 90, camera: 
                  None if extrinsic is None else tuple(np.asarray(extrinsic, float).reshape(-1)))
 
 
-def deproject(depth: np.ndarray, mask: np.ndarray, intrinsic: np.ndarray, extrinsic: np.ndarray) -> np.ndarray:
-    """World-frame points of the masked pixels with a depth return — the path a real RGB-D camera takes."""
+def deproject(depth: np.ndarray, mask: np.ndarray, intrinsic: np.ndarray, extrinsic: np.ndarray,
+              bounds: tuple[int, int, int, int] | None = None) -> np.ndarray:
+    """World-frame points of the masked pixels with a depth return — the path a real RGB-D camera takes.
+    ``bounds``: rows and columns (first, end) that hold every masked pixel, where the caller knows them (a part's
+    ``Outline``): only that window is read, and the points are the same, in the same row-major order."""
+    y0, y1, x0, x1 = bounds if bounds is not None else (0, mask.shape[0], 0, mask.shape[1])
+    mask, depth = np.asarray(mask)[y0:y1, x0:x1], np.asarray(depth)[y0:y1, x0:x1]
     # The mask's pixels first, then their depths: a part holds a few hundred of the frame's 65k pixels, and a test
-    # of the whole depth image cost ~3 times the rest (the same points, in the same row-major order).
-    idx = np.flatnonzero(np.asarray(mask).ravel())
-    z = np.asarray(depth).ravel()[idx]
+    # of the whole depth image cost ~3 times the rest.
+    idx = np.flatnonzero(mask.ravel())
+    z = depth.ravel()[idx]
     seen = z > 0
     if not seen.all():
         idx, z = idx[seen], z[seen]
     v, u = np.divmod(idx, mask.shape[1])
+    v, u = v + y0, u + x0
     fx, fy, cx, cy = intrinsic[0, 0], intrinsic[1, 1], intrinsic[0, 2], intrinsic[1, 2]
     # Pixel centres sit at +0.5 in the OpenCV convention.
     cam = np.stack([(u + 0.5 - cx) * z / fx, (v + 0.5 - cy) * z / fy, z], axis=1)

@@ -40,8 +40,9 @@ class Outline:
         # scipy's morphology): numpy's dilation and max filter on the crop took ~0.1 ms a part, in a dozen calls.
         from rmdata.fit_kernels import outline_ring
 
-        self.n, self.ids, self.depth, self.beside, self.area, self.border = outline_ring(
-            np.asarray(mask, dtype=np.bool_), depth, seg, ring)  # area: the mask's pixels; border: it touches one
+        # area: the mask's pixels; border: whether it touches one; bounds: its box (rows, then columns, end-exclusive)
+        self.n, self.ids, self.depth, self.beside, self.area, self.border, self.bounds = outline_ring(
+            np.asarray(mask, dtype=np.bool_), depth, seg, ring)
 
     def cover(self, groups: Mapping[str, np.ndarray], in_front: float = IN_FRONT) -> dict[str, float]:
         """Per group of segmentation ids, the share of the outline it covers at least ``in_front`` nearer to the

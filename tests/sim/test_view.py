@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rmdata.sim.view import occluded_outline, outline_cover, view_notes
+from rmdata.sim.view import Outline, occluded_outline, outline_cover, view_notes
 
 CUBE, GRIPPER, ARM, PLATE, BOWL = 1, 2, 3, 4, 5
 
@@ -108,3 +108,27 @@ def test_outline_cover_equals_scipys_morphology_exactly():
         assert got == _scipy_outline_cover(mask, depth, seg, groups, ring, in_front)
         covered += any(v > 0 for v in got.values())
     assert covered > 500
+
+
+def test_an_outline_bounds_its_mask_and_deprojecting_within_them_gives_the_same_points():
+    from rmdata.sim.simulator import deproject
+
+    rng = np.random.default_rng(1)
+    K = np.array([[120.0, 0.0, 64.0], [0.0, 120.0, 48.0], [0.0, 0.0, 1.0]])
+    E = np.concatenate([np.linalg.qr(rng.normal(size=(3, 3)))[0], rng.normal(size=(3, 1))], axis=1)
+    for _ in range(200):
+        h, w = (int(x) for x in rng.integers(2, 60, 2))
+        mask = rng.random((h, w)) < rng.random() * 0.3
+        if rng.random() < 0.5:  # a blob, as a part is
+            mask[:] = False
+            y, x = int(rng.integers(0, h)), int(rng.integers(0, w))
+            mask[y:y + int(rng.integers(1, 9)), x:x + int(rng.integers(1, 9))] = True
+        depth = np.where(rng.random((h, w)) < 0.1, 0.0, rng.random((h, w)) + 0.5)
+        outline = Outline(mask, depth, np.zeros((h, w), np.int32))
+        ys, xs = np.nonzero(mask)
+        assert outline.area == len(ys)
+        if len(ys):
+            assert outline.bounds == (ys.min(), ys.max() + 1, xs.min(), xs.max() + 1)
+            assert outline.border == bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
+        full = deproject(depth, mask, K, E)
+        assert np.array_equal(deproject(depth, mask, K, E, bounds=outline.bounds), full)

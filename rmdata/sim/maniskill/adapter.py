@@ -343,15 +343,14 @@ class ManiSkillSim(ExactBoxes):
 
     def _seen_part(self, obs: Observation, name: str, actor, mesh: Part | None) -> Part:
         ids = self._part_ids()
-        mask = self._masks(obs)[name]
-        pts = deproject(obs.depth, mask, obs.intrinsic, obs.extrinsic)
+        mask, outline = self._masks(obs)[name], self._outline(obs, name)
+        pts = deproject(obs.depth, mask, obs.intrinsic, obs.extrinsic, bounds=outline.bounds)
         if len(pts) < MIN_VISIBLE_POINTS:
             # Occluded (usually by the gripper holding it): the exact box keeps the table complete.
             return self._tracker.from_exact(mesh or self._mesh_part(name, actor))
         others = np.array([i for n, i in ids.items() if n != name], dtype=np.int64)
         robot = self._robot_ids()
         # is_occluded's cover (robot and other parts) and the robot's alone, from one pass over the outline
-        outline = self._outline(obs, name)
         cover = outline.cover({"any": np.concatenate([robot, others]), "robot": robot}, in_front=0.0)
         occluded = outline.border or cover["any"] > OCCLUDED_OUTLINE
         try:

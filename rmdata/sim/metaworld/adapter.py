@@ -330,13 +330,12 @@ class MetaWorldSim(ExactBoxes):
         return SceneInfo(tuple(parts), self.gripper_pose()), exact
 
     def _seen_part(self, obs: Observation, name: str, box: Part | None) -> Part:
-        mask = self.part_mask(obs, name)
-        pts = deproject(obs.depth, mask, obs.intrinsic, obs.extrinsic)
+        mask, outline = self.part_mask(obs, name), self._outline(obs, name)
+        pts = deproject(obs.depth, mask, obs.intrinsic, obs.extrinsic, bounds=outline.bounds)
         try:
             if len(pts) < MIN_VISIBLE_POINTS:
                 raise DegenerateCloudError(f"{len(pts)} visible points")
-            occluded = is_occluded(mask, obs.depth, obs.segmentation, self._occluders[name],
-                                   outline=self._outline(obs, name))
+            occluded = is_occluded(mask, obs.depth, obs.segmentation, self._occluders[name], outline=outline)
             return self._tracker.from_points(name, pts, occluded)
         except DegenerateCloudError:
             # Hidden (by the gripper holding it, or the arm): the exact box keeps the table complete.
