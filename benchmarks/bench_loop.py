@@ -43,9 +43,12 @@ def main() -> None:
     rows = []
     out = Path(tempfile.mkdtemp(prefix="rmdata-bench-"))
     seed = 0
-    # The first render of a process is slow (shader compile), and the first scene table imports scipy.ndimage:
-    # one-time costs of a worker's start, kept out of the per-round figures.
-    sim.scene(sim.reset(0))
+    # A process's first episode carries one-time costs of a worker's start: the first render compiles shaders, and
+    # the first frame encoded, prompt built and file written import cv2, build the prompt templates and set up the
+    # MCAP writer and reader (the first round of a cold process measured ~40 ms more). One episode, written to a
+    # scratch folder, runs before the clock; the measured episodes are the same seeds from 0.
+    warm = run_episode(sim, teacher, annotator, seed=0, max_rounds=15, episode_id="warm-up", main_part=entry.parts[0])
+    store.write_episode(out / "warm-up", warm)
     while len(rows) < args.rounds:
         ep = run_episode(sim, teacher, annotator, seed=seed, max_rounds=15, episode_id="bench",
                          main_part=entry.parts[0])
