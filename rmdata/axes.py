@@ -77,23 +77,31 @@ class DegenerateCloudError(RmdataError, ValueError):
     """A point cloud from which no axes can be derived (too few points, NaN, all on one line)."""
 
 
+# The sign rules read a 3-vector's components as floats: the same comparisons as on numpy scalars, without numpy's
+# per-call set-up (a box fit signs two axes).
+_SQRT_HALF = float(np.sqrt(0.5))
+
+
 def _canonical_sign(v: np.ndarray, prefer_up: bool = False) -> np.ndarray:
-    if prefer_up and abs(v[2]) >= np.sqrt(0.5):
-        return v if v[2] > 0 else -v
-    a = np.abs(v)
-    k = int(np.flatnonzero(a >= a.max() - 1e-9)[0])
-    return v if v[k] > 0 else -v
+    c = v.tolist()
+    if prefer_up and abs(c[2]) >= _SQRT_HALF:
+        return v if c[2] > 0 else -v
+    a = [abs(x) for x in c]
+    top = max(a) - 1e-9
+    k = next(i for i in range(3) if a[i] >= top)
+    return v if c[k] > 0 else -v
 
 
 def _sign_undecided(v: np.ndarray, prefer_up: bool) -> bool:
     """The sign rule is close to choosing the other way (a tiny turn would flip it)."""
+    c = v.tolist()
     if prefer_up:
-        if abs(abs(v[2]) - np.sqrt(0.5)) < SIGN_MARGIN / 2:
+        if abs(abs(c[2]) - _SQRT_HALF) < SIGN_MARGIN / 2:
             return True
-        if abs(v[2]) >= np.sqrt(0.5):
+        if abs(c[2]) >= _SQRT_HALF:
             return False
-    a = np.sort(np.abs(v))
-    return bool(a[2] - a[1] < SIGN_MARGIN)
+    a = sorted(abs(x) for x in c)
+    return a[2] - a[1] < SIGN_MARGIN
 
 
 def _signed(v: np.ndarray, ref: np.ndarray | None, prefer_up: bool) -> np.ndarray:
@@ -303,13 +311,16 @@ def _cap_end(s: np.ndarray, rho: np.ndarray, r: float, sgn: float, seen: float, 
     return end if sgn * (end - seen) > 0 else None
 
 
+_FOLLOW_COS = float(np.cos(np.radians(FOLLOW_DEG)))
+
+
 def _matching(frame: np.ndarray, prior: Part) -> list[int] | None:
     """Which axis of ``frame`` (rows) each of the prior's (longitudinal, binormal, normal) is, if every one is within
     FOLLOW_DEG of a distinct one; None when the part turned (or the frames do not correspond)."""
     P = np.stack([prior.longitudinal, prior.binormal, prior.normal])
     C = np.abs(frame @ P.T)  # C[i, j] = |cos(axis i, prior axis j)|
-    order = [int(np.argmax(C[:, j])) for j in range(3)]
-    if len(set(order)) < 3 or min(C[order[j], j] for j in range(3)) < np.cos(np.radians(FOLLOW_DEG)):
+    order = C.argmax(axis=0).tolist()
+    if len(set(order)) < 3 or float(C[order, [0, 1, 2]].min()) < _FOLLOW_COS:
         return None
     return order
 
