@@ -266,6 +266,30 @@ def share_in_box(points: np.ndarray, center: np.ndarray, frame: np.ndarray, half
 
 
 @_compiled
+def masked_rays(depth: np.ndarray, mask: np.ndarray, y0: int, y1: int, x0: int, x1: int, fx: float, fy: float,
+                cx: float, cy: float, t: np.ndarray) -> np.ndarray:
+    """``rmdata.sim.simulator.deproject`` up to its rotation: for each pixel of ``mask`` with depth > 0 in the window
+    (rows y0:y1, columns x0:x1), row by row, its camera-frame point ((u + 0.5 - cx) z / fx, (v + 0.5 - cy) z / fy,
+    z) less ``t``, with numpy's operations in numpy's order."""
+    n = 0
+    for y in range(y0, y1):
+        for x in range(x0, x1):
+            if mask[y, x] and depth[y, x] > 0:
+                n += 1
+    out = np.empty((n, 3))
+    j = 0
+    for y in range(y0, y1):
+        for x in range(x0, x1):
+            if mask[y, x] and depth[y, x] > 0:
+                z = depth[y, x]
+                out[j, 0] = (x + 0.5 - cx) * z / fx - t[0]
+                out[j, 1] = (y + 0.5 - cy) * z / fy - t[1]
+                out[j, 2] = z - t[2]
+                j += 1
+    return out
+
+
+@_compiled
 def quadric_gram(u: np.ndarray) -> np.ndarray:
     """M^T M of the design matrix [x², y², xy, z², x, y, z, 1] of the points ``u`` (N, 3), summed point by point
     rather than built (N x 8): the normal matrix of ``rmdata.axes._upright_ellipsoid``'s algebraic fit."""
@@ -402,7 +426,9 @@ def warm() -> None:
     outline_ring(mask, np.ones((8, 8)), np.zeros((8, 8), np.int32), 2)
     mask.flags.writeable = False  # the simulators' per-frame masks are shared read-only: numba types them apart
     outline_ring(mask, np.ones((8, 8)), np.zeros((8, 8), np.int32), 2)
+    masked_rays(np.ones((8, 8)), mask, 0, 8, 0, 8, 1.0, 1.0, 4.0, 4.0, np.zeros(3))
 
 
-__all__ = ["box_faces", "convex_hull", "min_area_rect_direction", "outline_ring", "quadric_distances", "quadric_gram",
+__all__ = ["box_faces", "convex_hull", "masked_rays", "min_area_rect_direction", "outline_ring", "quadric_distances",
+           "quadric_gram",
            "rect_frame", "share_in_box", "spans", "warm"]

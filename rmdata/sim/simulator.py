@@ -106,22 +106,15 @@ def encode_image(rgb: np.ndarray, fmt: str = "jpeg", quality: int = 90, camera: 
 
 def deproject(depth: np.ndarray, mask: np.ndarray, intrinsic: np.ndarray, extrinsic: np.ndarray,
               bounds: tuple[int, int, int, int] | None = None) -> np.ndarray:
-    """World-frame points of the masked pixels with a depth return — the path a real RGB-D camera takes.
+    """World-frame points of the masked pixels with a depth return — the path a real RGB-D camera takes; row by row.
     ``bounds``: rows and columns (first, end) that hold every masked pixel, where the caller knows them (a part's
-    ``Outline``): only that window is read, and the points are the same, in the same row-major order."""
+    ``Outline``): only that window is read. Pixel centres sit at +0.5 in the OpenCV convention."""
+    from rmdata.fit_kernels import masked_rays
+
     y0, y1, x0, x1 = bounds if bounds is not None else (0, mask.shape[0], 0, mask.shape[1])
-    mask, depth = np.asarray(mask)[y0:y1, x0:x1], np.asarray(depth)[y0:y1, x0:x1]
-    # The mask's pixels first, then their depths: a part holds a few hundred of the frame's 65k pixels, and a test
-    # of the whole depth image cost ~3 times the rest.
-    idx = np.flatnonzero(mask.ravel())
-    z = depth.ravel()[idx]
-    seen = z > 0
-    if not seen.all():
-        idx, z = idx[seen], z[seen]
-    v, u = np.divmod(idx, mask.shape[1])
-    v, u = v + y0, u + x0
-    fx, fy, cx, cy = intrinsic[0, 0], intrinsic[1, 1], intrinsic[0, 2], intrinsic[1, 2]
-    # Pixel centres sit at +0.5 in the OpenCV convention.
-    cam = np.stack([(u + 0.5 - cx) * z / fx, (v + 0.5 - cy) * z / fy, z], axis=1)
-    R, t = extrinsic[:3, :3], extrinsic[:3, 3]
-    return (cam - t) @ R  # R^T (p - t), row-wise
+    # The camera-frame points less t in one compiled pass over the window (numpy's ~10 calls on the mask's pixels
+    # cost ~4 times as much), then R^T (p - t) row-wise by numpy, as before: the same points to the bit.
+    fx, fy, cx, cy = (float(v) for v in (intrinsic[0, 0], intrinsic[1, 1], intrinsic[0, 2], intrinsic[1, 2]))
+    rays = masked_rays(np.asarray(depth), np.asarray(mask), y0, y1, x0, x1, fx, fy, cx, cy,
+                       np.ascontiguousarray(extrinsic[:3, 3], dtype=np.float64))
+    return rays @ extrinsic[:3, :3]

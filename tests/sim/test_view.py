@@ -110,7 +110,7 @@ def test_outline_cover_equals_scipys_morphology_exactly():
     assert covered > 500
 
 
-def test_an_outline_bounds_its_mask_and_deprojecting_within_them_gives_the_same_points():
+def test_an_outline_bounds_its_mask_and_deprojecting_within_them_gives_numpys_points():
     from rmdata.sim.simulator import deproject
 
     rng = np.random.default_rng(1)
@@ -132,3 +132,8 @@ def test_an_outline_bounds_its_mask_and_deprojecting_within_them_gives_the_same_
             assert outline.border == bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
         full = deproject(depth, mask, K, E)
         assert np.array_equal(deproject(depth, mask, K, E, bounds=outline.bounds), full)
+        # numpy's form, the reference the compiled one is held to, bit for bit
+        v, u = np.nonzero(mask & (depth > 0))
+        z = depth[v, u]
+        cam = np.stack([(u + 0.5 - K[0, 2]) * z / K[0, 0], (v + 0.5 - K[1, 2]) * z / K[1, 1], z], axis=1)
+        assert np.array_equal(full, (cam - E[:3, 3]) @ E[:3, :3])
