@@ -126,7 +126,8 @@ def _turn(xy: np.ndarray, a: int, b: int, c: int) -> float:
 def min_area_rect_direction(xy: np.ndarray) -> tuple[float, float]:
     """The direction (unit, 2-D) of the longer side of the smallest rectangle around ``xy`` (N, 2): over the hull's
     edges, each edge's rectangle; the first of equal areas (within 1e-15) as the edges go round; (1, 0) when no
-    edge has a length."""
+    edge has a length. ``rect_frame`` composes the same pieces in one call; this and ``convex_hull`` expose them
+    on their own (their tests hold them to scipy's hull)."""
     xy = np.ascontiguousarray(xy, dtype=np.float64)
     return _rect_direction(xy, convex_hull(xy))
 
@@ -414,8 +415,7 @@ def warm() -> None:
     """Load (or, the first time on a machine, compile) every kernel now, with the argument types the fit passes:
     a simulator's start-up pays it (~0.4 s from the cache, ~8 s to compile), not its first rounds."""
     pts = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.1], [0.0, 1.0, 0.2], [1.0, 1.0, 0.3], [0.5, 0.5, 1.0]])
-    min_area_rect_direction(np.ascontiguousarray(pts[:, :2]))
-    rect_frame(pts, np.array([0.0, 0.0, 1.0]))
+    rect_frame(pts, np.array([0.0, 0.0, 1.0]))  # with it, the hull and rectangle pieces it calls
     box_faces(np.eye(3) @ np.ascontiguousarray(pts.T))
     quadric_distances(pts, np.eye(3), np.zeros(3), 1.0)
     quadric_gram(pts)
