@@ -2,10 +2,11 @@
 
 Crash safety rests on three rules. (1) An id is reserved by creating its hidden temporary file
 ``.<id>.mcap.partial`` with O_CREAT|O_EXCL, which the kernel grants to exactly one caller, thread or process.
-(2) Everything is written into that partial file, fsynced, checked, and only then given its final name, atomically
-and never over an existing file. (3) The very last message, ``/rmdata/episode``, proves the file complete; a reader
-also demands the MCAP footer and checks every CRC. So a killed writer leaves at worst a ``.partial`` leftover, which
-every reader ignores, and a file with a final name is always whole.
+(2) Everything is written into that partial file, fsynced, read back and compared with what was written, and only
+then given its final name, atomically and never over an existing file. (3) The very last message,
+``/rmdata/episode``, proves the file complete; a reader also demands the MCAP footer and checks every CRC. So a killed
+writer leaves at worst a ``.partial`` leftover, which every reader ignores, and a file with a final name is always
+whole.
 
 Each file gets its own ``foxglove.Context``: the SDK otherwise logs to one process-wide context, and two episodes
 written at once in two threads would each receive the other's messages.
@@ -149,17 +150,36 @@ def episode_problems(episode: Episode) -> list[str]:
     return problems
 
 
-def _write_mcap(fileobj: Any, episode: Episode) -> None:
+@dataclass
+class _Written:
+    """What ``_write_mcap`` put in a file: its metadata records and every message as (topic, log time, bytes), in
+    the order logged, which is the order the file holds them in."""
+
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    messages: list[tuple[str, int, bytes]] = field(default_factory=list)
+
+
+def _write_mcap(fileobj: Any, episode: Episode) -> _Written:
     ctx = foxglove.Context()
     # Single-threaded zstd: episode files are small, and collectors already run one writer per core.
     writer = foxglove.open_mcap(fileobj, context=ctx, writer_options=MCAPWriteOptions(compression_threads=0))
     channels: list[Any] = []
+    written = _Written()
+
+    def metadata(name: str, records: dict[str, str]) -> None:
+        writer.write_metadata(name, records)
+        written.metadata[name] = records
+
+    def log(channel: Any, topic: str, message: Any, t: int) -> None:
+        channel.log(message, log_time=t)
+        # The typed channels encode with the SDK's protobuf encoder, which ``encode`` is.
+        written.messages.append((topic, t, message if isinstance(message, bytes) else message.encode()))
+
     try:
         # MCAP metadata values are strings: each field JSON-encoded, so types survive (seed stays an int).
-        writer.write_metadata(META_NAME, {k: json.dumps(v, ensure_ascii=False)
-                                          for k, v in episode.meta.to_dict().items()})
-        writer.write_metadata(SCHEMA_META_NAME, {"schema_version": str(SCHEMA_VERSION),
-                                                 "rmdata_version": episode.meta.rmdata_version})
+        metadata(META_NAME, {k: json.dumps(v, ensure_ascii=False) for k, v in episode.meta.to_dict().items()})
+        metadata(SCHEMA_META_NAME, {"schema_version": str(SCHEMA_VERSION),
+                                    "rmdata_version": episode.meta.rmdata_version})
         image_ch = CompressedImageChannel(IMAGE_TOPIC, context=ctx)
         parts_ch = SceneUpdateChannel(PARTS_TOPIC, context=ctx)
         tf_ch = FrameTransformsChannel(TF_TOPIC, context=ctx)
@@ -170,14 +190,14 @@ def _write_mcap(fileobj: Any, episode: Episode) -> None:
         for r, t in zip(episode.rounds, times, strict=True):
             # All messages of a round share its log time: that is how a reader pairs the image with its round.
             for topic, payload in fm.round_json(r):
-                js[topic].log(_dumps(payload), log_time=t)
+                log(js[topic], topic, _dumps(payload), t)
                 if topic == USER and r.image is not None:
-                    image_ch.log(fm.compressed_image(r.image, t), log_time=t)
-            parts_ch.log(fm.scene_update(r.scene, t), log_time=t)
-            tf_ch.log(fm.gripper_transforms(r.scene.gripper, t), log_time=t)
+                    log(image_ch, IMAGE_TOPIC, fm.compressed_image(r.image, t), t)
+            log(parts_ch, PARTS_TOPIC, fm.scene_update(r.scene, t), t)
+            log(tf_ch, TF_TOPIC, fm.gripper_transforms(r.scene.gripper, t), t)
         end = times[-1] + 1 if times else (fm.created_ns(episode.meta.created) or 0)
         # Last, and after every round: its presence is the writer's "complete" mark.
-        js[EPISODE].log(_dumps(fm.episode_json(episode)), log_time=end)
+        log(js[EPISODE], EPISODE, _dumps(fm.episode_json(episode)), end)
     finally:
         writer.close()
         # foxglove.Channel registers every instance in a module-global dict (for foxglove.log on the global
@@ -188,6 +208,33 @@ def _write_mcap(fileobj: Any, episode: Episode) -> None:
             ch.close()
             if isinstance(registry, dict) and isinstance(ch, foxglove.Channel):
                 registry.pop(ch.id(), None)
+    return written
+
+
+def _read_back_problems(path: Path, written: _Written) -> list[str]:
+    """Whether ``path`` holds exactly what was written: one linear pass over the file with every CRC checked (as
+    ``load_episode`` reads it), the channels' schemas and encodings the reader expects, the metadata records equal,
+    and every message, in order, with its topic, log time and bytes.
+
+    Equal bytes mean that the file decodes as the in-memory episode encodes, so the messages are not decoded again
+    here (that cost ~1 ms an episode, a third of writing it): that encoding and decoding agree is the store's
+    round-trip property, which tests/format/test_store.py holds for every kind of field (hints, parse errors,
+    teacher mistakes, missing images, PNG and JPEG, failed and empty episodes), and every later read validates
+    the file whole (``load_episode``)."""
+    scan, fatal = _scan(path)
+    if scan is None:
+        return [fatal or "unreadable"]
+    problems: list[str] = []
+    fm.check_channels(scan, problems)
+    if scan.metadata != written.metadata:
+        problems.append(f"the metadata records read back differ from those written ({sorted(scan.metadata)})")
+    held = [(scan.topic(m), m.log_time, bytes(m.data)) for m in scan.messages]
+    if held != written.messages:
+        n = min(len(held), len(written.messages))
+        k = next((i for i in range(n) if held[i] != written.messages[i]), n)
+        problems.append(f"{len(held)} messages read back for {len(written.messages)} written; the first to differ "
+                        f"is number {k}")
+    return problems
 
 
 def _publish(partial: Path, final: Path) -> None:
@@ -216,8 +263,9 @@ def write_episode(directory: Path, episode: Episode, partial: Path | None = None
 
     ``partial`` is the file ``reserve_episode_id`` returned (it may live in the parent of ``directory``, e.g. when
     a failed episode goes to ``failed/``); without it the partial file is created here with O_EXCL. The data is
-    written into the partial file, fsynced, re-read and validated (``verify``), then published under its final
-    name and the directory fsynced. On any error the partial file is removed and the error re-raised.
+    written into the partial file, fsynced, read back and compared with what was written (``verify``:
+    ``_read_back_problems``), then published under its final name and the directory fsynced. On any error the
+    partial file is removed and the error re-raised.
     Raises EpisodeExistsError if the finished file exists, EpisodeFormatError if the episode is inconsistent.
     """
     directory = Path(directory)
@@ -242,11 +290,11 @@ def write_episode(directory: Path, episode: Episode, partial: Path | None = None
         if problems:
             raise EpisodeFormatError(f"episode {eid} cannot be written: {'; '.join(problems)}", problems)
         with open(partial, "wb") as f:
-            _write_mcap(f, episode)
+            written = _write_mcap(f, episode)
             f.flush()
             os.fsync(f.fileno())
         if verify:
-            problems = _read(partial)[1]
+            problems = _read_back_problems(partial, written)
             if problems:
                 raise EpisodeFormatError(f"episode {eid} did not read back: {'; '.join(problems)}", problems)
         _publish(partial, final)

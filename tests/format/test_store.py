@@ -117,6 +117,46 @@ def test_log_times_strictly_increasing_even_for_equal_starts(tmp_path: Path) -> 
     assert episode_msg[1].topic == "/rmdata/episode" and episode_msg[2].log_time > times[-1]
 
 
+def test_round_trip_mistakes_and_a_failed_episode(tmp_path: Path) -> None:
+    # The read-back check compares bytes, not decoded episodes: the decoding of every kind of field is held here.
+    ep = make_test_episode(3, image_format="jpeg")
+    rounds = list(ep.rounds)
+    rounds[2] = replace(rounds[2], teacher_mistake="too_low")
+    ep = replace(ep, rounds=tuple(rounds),
+                 meta=replace(ep.meta, success=False, failure="round 4: the server gave up after 3 attempts"))
+    back = load_episode(write_episode(tmp_path, ep))
+    assert as_plain(back) == as_plain(ep)
+    assert back.rounds[2].teacher_mistake == "too_low" and back.meta.failure.startswith("round 4")
+
+
+def test_read_back_compares_every_message_and_metadata_record(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    real_scan = store._scan
+
+    def flip_last_image_byte(path):
+        scan, fatal = real_scan(path)
+        k = max(i for i, m in enumerate(scan.messages) if scan.topic(m) == "/camera/image")
+        m = scan.messages[k]
+        scan.messages[k] = replace(m, data=m.data[:-1] + bytes([m.data[-1] ^ 1]))
+        return scan, fatal
+
+    monkeypatch.setattr(store, "_scan", flip_last_image_byte)
+    with pytest.raises(EpisodeFormatError, match="did not read back.*first to differ is number"):
+        write_episode(tmp_path, make_test_episode(3, image_format="jpeg"))
+    assert list(tmp_path.iterdir()) == []  # neither a published file nor a partial one
+
+    def drop_metadata(path):
+        scan, fatal = real_scan(path)
+        scan.metadata.pop(store.SCHEMA_META_NAME)
+        return scan, fatal
+
+    monkeypatch.setattr(store, "_scan", drop_metadata)
+    with pytest.raises(EpisodeFormatError, match="metadata records read back differ"):
+        write_episode(tmp_path, make_test_episode(3))
+    assert list(tmp_path.iterdir()) == []
+    monkeypatch.setattr(store, "_scan", real_scan)
+    assert load_episode(write_episode(tmp_path, make_test_episode(3))).meta.n_rounds == 3
+
+
 # ------------------------------------------------------------------------------------------------ ids
 def test_ids_resume_and_never_clobber(tmp_path: Path) -> None:
     assert reserve_episode_id(tmp_path)[0] == "ep_000001"
