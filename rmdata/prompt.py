@@ -26,9 +26,13 @@ if BASE_PROMPT.count("{}") != 3:  # the template's three slots: scene informatio
 DECIMALS = 3
 
 
+_NUMBER = f"{{:.{DECIMALS}f}}".format
+
+
 def _fmt(v: np.ndarray) -> str:
-    # "+ 0.0" turns -0.0 into 0.0 so that the text never shows "-0.000".
-    return "[" + ", ".join(f"{x:.{DECIMALS}f}" for x in (np.round(np.asarray(v, float), DECIMALS) + 0.0)) + "]"
+    # "+ 0.0" turns -0.0 into 0.0 so that the text never shows "-0.000". Formatted as Python floats (``tolist``):
+    # the same digits as numpy's scalars give, in half the time (a table formats ~20 vectors a round).
+    return "[" + ", ".join(map(_NUMBER, (np.asarray(v, float).round(DECIMALS) + 0.0).tolist())) + "]"
 
 
 def render_part(p: Part) -> str:

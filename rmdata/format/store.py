@@ -128,8 +128,12 @@ def reserve_episode_id(directory: Path, prefix: str = "ep") -> tuple[str, Path]:
 
 
 # ------------------------------------------------------------------------------------------------ writing
+# json.dumps(obj, ensure_ascii=False) builds this very encoder on every call; one kept gives the same text.
+_ENCODE = json.JSONEncoder(ensure_ascii=False).encode
+
+
 def _dumps(obj: Any) -> bytes:
-    return json.dumps(obj, ensure_ascii=False).encode("utf-8")
+    return _ENCODE(obj).encode("utf-8")
 
 
 def episode_problems(episode: Episode) -> list[str]:
