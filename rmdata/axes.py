@@ -120,13 +120,11 @@ def cross3(a, b) -> np.ndarray:
 
 
 def _median(x: np.ndarray) -> float:
-    """``np.median`` of a 1-D finite array, to the bit: its middle entry or the mean of its two middle entries, from
-    one partition, without np.median's general set-up (~20 us a call; a fit takes several)."""
-    h = len(x) // 2
-    if len(x) % 2:
-        return float(np.partition(x, h)[h])
-    p = np.partition(x, (h - 1, h))
-    return float((p[h - 1] + p[h]) / 2)
+    """``np.median`` of a 1-D finite array, to the bit (``fit_kernels.median``: selection in compiled code, without
+    np.median's general set-up, ~20 us a call; a fit takes several)."""
+    from rmdata.fit_kernels import median
+
+    return float(median(np.ascontiguousarray(x, dtype=np.float64)))
 
 
 def _rect_frame(centered: np.ndarray, normal: np.ndarray) -> np.ndarray:
@@ -147,8 +145,7 @@ class _Box:
 
         self.frame = frame
         # Every point is inside its tight box; on a face when its distance to the nearest face is ~0.
-        self.lo, self.hi, dist = box_faces(frame @ rows)
-        self.face_dist = _median(dist)
+        self.lo, self.hi, self.face_dist = box_faces(frame @ rows)
         self.ext = self.hi - self.lo
 
     @property

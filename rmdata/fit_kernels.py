@@ -71,26 +71,32 @@ def _hull_candidates(xy: np.ndarray) -> np.ndarray:
     polygon's edges are kept, so no vertex is lost, and the hull (its vertices from the lowest-leftmost on) is the
     same; the sort that follows then takes a fraction of the points."""
     n = xy.shape[0]
-    # argmin x, argmin x + y, argmin y, argmax x - y, argmax x, argmax x + y, argmax y, argmin x - y
+    # argmin x, argmin x + y, argmin y, argmax x - y, argmax x, argmax x + y, argmax y, argmin x - y: each running
+    # extreme kept with its value (the same sums and comparisons as against the point it came from), first wins
     ext = np.zeros(8, np.int64)
+    x, y = xy[0, 0], xy[0, 1]
+    v0, v1, v2, v3, v4, v5, v6, v7 = x, x + y, y, x - y, x, x + y, y, x - y
+    scale = max(abs(x), abs(y))
     for j in range(1, n):
         x, y = xy[j, 0], xy[j, 1]
-        if x < xy[ext[0], 0]:
-            ext[0] = j
-        if x + y < xy[ext[1], 0] + xy[ext[1], 1]:
-            ext[1] = j
-        if y < xy[ext[2], 1]:
-            ext[2] = j
-        if x - y > xy[ext[3], 0] - xy[ext[3], 1]:
-            ext[3] = j
-        if x > xy[ext[4], 0]:
-            ext[4] = j
-        if x + y > xy[ext[5], 0] + xy[ext[5], 1]:
-            ext[5] = j
-        if y > xy[ext[6], 1]:
-            ext[6] = j
-        if x - y < xy[ext[7], 0] - xy[ext[7], 1]:
-            ext[7] = j
+        s, d = x + y, x - y
+        if x < v0:
+            v0, ext[0] = x, j
+        if s < v1:
+            v1, ext[1] = s, j
+        if y < v2:
+            v2, ext[2] = y, j
+        if d > v3:
+            v3, ext[3] = d, j
+        if x > v4:
+            v4, ext[4] = x, j
+        if s > v5:
+            v5, ext[5] = s, j
+        if y > v6:
+            v6, ext[6] = y, j
+        if d < v7:
+            v7, ext[7] = d, j
+        scale = max(scale, abs(x), abs(y))
     ring = np.empty(8, np.int64)  # counter-clockwise, without repeats
     m = 0
     for i in range(8):
@@ -99,21 +105,22 @@ def _hull_candidates(xy: np.ndarray) -> np.ndarray:
             m += 1
     if m < 3:
         return np.arange(n)
-    scale = 0.0
-    for j in range(n):
-        scale = max(scale, abs(xy[j, 0]), abs(xy[j, 1]))
     tol = 1e-9 * scale * scale
+    # Each edge a -> b as a's coordinates and b - a: ``_turn(a, b, point)``'s very differences and products.
+    ax, ay, ex, ey = np.empty(m), np.empty(m), np.empty(m), np.empty(m)
+    for i in range(m):
+        a, b = ring[i], ring[(i + 1) % m]
+        ax[i], ay[i] = xy[a, 0], xy[a, 1]
+        ex[i], ey[i] = xy[b, 0] - xy[a, 0], xy[b, 1] - xy[a, 1]
     keep = np.empty(n, np.int64)
     k = 0
     for j in range(n):
-        inside = True
+        x, y = xy[j, 0], xy[j, 1]
         for i in range(m):
-            if _turn(xy, ring[i], ring[(i + 1) % m], j) <= tol:
-                inside = False
+            if ex[i] * (y - ay[i]) - ey[i] * (x - ax[i]) <= tol:
+                keep[k] = j
+                k += 1
                 break
-        if not inside:
-            keep[k] = j
-            k += 1
     return keep[:k].copy()
 
 
@@ -170,9 +177,41 @@ def _rect_direction(xy: np.ndarray, hull: np.ndarray) -> tuple[float, float]:
 
 
 @_compiled
-def box_faces(local: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """For a cloud in a box frame, ``local`` (3, N): the tight box's low and high corners, and each point's distance
-    to the nearest face (the fit takes their median)."""
+def median(x: np.ndarray) -> float:
+    """``np.median`` of a 1-D finite array, to the bit: its middle entry, or the mean of its two middle entries (the
+    same order statistics, found by selection in a copy: Wirth's algorithm, then the largest entry below)."""
+    a = x.copy()
+    n = a.shape[0]
+    h = n // 2
+    lo, hi = 0, n - 1
+    while lo < hi:
+        pivot = a[h]
+        i, j = lo, hi
+        while i <= j:
+            while a[i] < pivot:
+                i += 1
+            while pivot < a[j]:
+                j -= 1
+            if i <= j:
+                a[i], a[j] = a[j], a[i]
+                i += 1
+                j -= 1
+        if j < h:
+            lo = i
+        if h < i:
+            hi = j
+    if n % 2:
+        return a[h]
+    below = a[0]
+    for i in range(1, h):
+        below = max(below, a[i])
+    return (below + a[h]) / 2
+
+
+@_compiled
+def box_faces(local: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """For a cloud in a box frame, ``local`` (3, N): the tight box's low and high corners, and the median of the
+    points' distances to their nearest face (how well the box's faces fit the cloud)."""
     n = local.shape[1]
     lo = np.empty(3)
     hi = np.empty(3)
@@ -184,7 +223,7 @@ def box_faces(local: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         for k in range(3):
             d = min(d, min(local[k, j] - lo[k], hi[k] - local[k, j]))
         dist[j] = d
-    return lo, hi, dist
+    return lo, hi, median(dist)
 
 
 @_compiled
@@ -417,6 +456,7 @@ def warm() -> None:
     pts = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.1], [0.0, 1.0, 0.2], [1.0, 1.0, 0.3], [0.5, 0.5, 1.0]])
     rect_frame(pts, np.array([0.0, 0.0, 1.0]))  # with it, the hull and rectangle pieces it calls
     box_faces(np.eye(3) @ np.ascontiguousarray(pts.T))
+    median(np.ones(4))
     quadric_distances(pts, np.eye(3), np.zeros(3), 1.0)
     quadric_gram(pts)
     spans(pts, np.eye(3))
@@ -429,6 +469,5 @@ def warm() -> None:
     masked_rays(np.ones((8, 8)), mask, 0, 8, 0, 8, 1.0, 1.0, 4.0, 4.0, np.zeros(3))
 
 
-__all__ = ["box_faces", "convex_hull", "masked_rays", "min_area_rect_direction", "outline_ring", "quadric_distances",
-           "quadric_gram",
-           "rect_frame", "share_in_box", "spans", "warm"]
+__all__ = ["box_faces", "convex_hull", "masked_rays", "median", "min_area_rect_direction", "outline_ring",
+           "quadric_distances", "quadric_gram", "rect_frame", "share_in_box", "spans", "warm"]

@@ -119,10 +119,33 @@ def test_box_faces_equals_numpy():
     rng = np.random.default_rng(2)
     for n in (4, 5, 120, 1301):
         local = np.ascontiguousarray(rng.normal(size=(3, n)))
-        lo, hi, dist = K.box_faces(local)
+        lo, hi, face = K.box_faces(local)
         assert np.array_equal(lo, local.min(axis=1)) and np.array_equal(hi, local.max(axis=1))
-        assert np.array_equal(dist, np.minimum(local - lo[:, None], hi[:, None] - local).min(axis=0))
-        assert _median(dist) == np.median(dist)
+        assert face == np.median(np.minimum(local - lo[:, None], hi[:, None] - local).min(axis=0))
+
+
+def test_median_is_numpys_to_the_bit():
+    rng = np.random.default_rng(3)
+    for trial in range(3000):
+        n = int(rng.integers(1, 60)) if trial % 3 else int(rng.integers(60, 3000))
+        kind = trial % 5
+        if kind == 0:
+            x = rng.normal(size=n)
+        elif kind == 1:
+            x = np.round(rng.normal(size=n) * 3) / 7  # many equal values
+        elif kind == 2:
+            x = np.sort(rng.normal(size=n))  # sorted, and reversed below
+        elif kind == 3:
+            x = np.sort(rng.normal(size=n))[::-1].copy()
+        else:
+            x = np.full(n, rng.normal())
+        x = x * 10.0 ** rng.integers(-9, 3)
+        assert K.median(x) == np.median(x), (trial, n)
+        assert _median(x) == np.median(x)
+    y = rng.normal(size=101)
+    before = y.copy()
+    K.median(y)
+    assert np.array_equal(y, before)  # the input is left as it was
 
 
 def test_the_quadric_kernels_equal_numpy():
