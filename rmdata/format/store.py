@@ -15,6 +15,7 @@ written at once in two threads would each receive the other's messages.
 from __future__ import annotations
 
 import errno
+import functools
 import json
 import os
 import re
@@ -163,6 +164,17 @@ class _Written:
     messages: list[tuple[str, int, bytes]] = field(default_factory=list)
 
 
+@functools.cache
+def _json_schemas() -> dict[str, foxglove.Schema]:
+    """Each JSON channel's schema as the SDK makes it of a dict schema (its title as the name, "jsonschema", the
+    dict's JSON), made once: made for every channel of every file, they were half the cost of opening one."""
+    out = {}
+    for topic in JSON_CHANNELS:
+        schema = json_schema(topic)
+        out[topic] = foxglove.Schema(name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode())
+    return out
+
+
 def _write_mcap(fileobj: Any, episode: Episode) -> _Written:
     ctx = foxglove.Context()
     # Single-threaded zstd: episode files are small, and collectors already run one writer per core.
@@ -187,8 +199,8 @@ def _write_mcap(fileobj: Any, episode: Episode) -> _Written:
         image_ch = CompressedImageChannel(IMAGE_TOPIC, context=ctx)
         parts_ch = SceneUpdateChannel(PARTS_TOPIC, context=ctx)
         tf_ch = FrameTransformsChannel(TF_TOPIC, context=ctx)
-        js = {t: foxglove.Channel(t, schema=json_schema(t), message_encoding="json", context=ctx)
-              for t in JSON_CHANNELS}
+        js = {t: foxglove.Channel(t, schema=schema, message_encoding="json", context=ctx)
+              for t, schema in _json_schemas().items()}
         channels = [image_ch, parts_ch, tf_ch, *js.values()]
         times = fm.round_times_ns(episode)
         for r, t in zip(episode.rounds, times, strict=True):
