@@ -55,8 +55,12 @@ class Outline:
         # The few pixels in front, counted per id once; a group's count is the sum over its ids (np.isin per group
         # cost ~50 us a call on these few pixels, np.unique ~20 us).
         per_id = Counter(self.ids[front].tolist())
-        return {g: float(sum(per_id.get(i, 0) for i in set(np.asarray(gids).ravel().tolist()))) / self.n
-                for g, gids in groups.items()}
+        return {g: float(sum(per_id.get(i, 0) for i in _id_set(gids))) / self.n for g, gids in groups.items()}
+
+
+def _id_set(ids) -> frozenset:
+    """A group's segmentation ids as a set: as given when a set already (``view_notes`` makes them once a frame)."""
+    return ids if isinstance(ids, frozenset) else frozenset(np.asarray(ids).ravel().tolist())
 
 
 def outline_cover(mask: np.ndarray, depth: np.ndarray, seg: np.ndarray, groups: Mapping[str, np.ndarray],
@@ -103,6 +107,9 @@ def view_notes(depth: np.ndarray, seg: np.ndarray, parts: Mapping[str, np.ndarra
     ``outline_of``, a part's ``Outline`` (of those masks) where the caller keeps them."""
     held = set(held)
     notes = []
+    # Each group's ids as a set once, not once per part that asks of it.
+    id_sets = {name: _id_set(ids) for name, ids in parts.items()}
+    robot = {"the gripper": _id_set(gripper_ids), "the robot arm": _id_set(arm_ids)}
     for name, ids in parts.items():
         if name in held:
             notes.append(f"the {name} is held between the gripper's fingers")
@@ -111,9 +118,9 @@ def view_notes(depth: np.ndarray, seg: np.ndarray, parts: Mapping[str, np.ndarra
         if outline.area < MIN_SEEN_PIXELS:
             notes.append(f"the camera sees almost none of the {name}")
             continue
-        groups = {"the gripper": gripper_ids, "the robot arm": arm_ids}
-        groups.update({f"the {o}": oids for o, oids in parts.items() if o != name and not _same_object(o, name)})
-        cover = outline.cover({g: np.asarray(i) for g, i in groups.items() if len(i)})
+        groups = dict(robot)
+        groups.update({f"the {o}": id_sets[o] for o in parts if o != name and not _same_object(o, name)})
+        cover = outline.cover({g: i for g, i in groups.items() if len(i)})
         notes.extend(f"{who} hides part of the {name}" for who, share in cover.items() if share > OCCLUDED_OUTLINE)
         if outline.border:
             notes.append(f"the {name} runs off the edge of the image")
