@@ -454,9 +454,9 @@ def _render_pass(meta: EpisodeMeta, episode: Episode, name: str, source: str, si
 def _write_rendered(episode: Episode, images: list[Image | None], out: Path, source: Path, size: int,
                     view: str | None) -> Path:
     """The same episode (dialogue, rounds, scene tables, meta) with the new frames, written through the store: a
-    partial file, fsync, verified re-read, then the final name, never over an existing file. The recorded
-    reset_kwargs stay as they were (they say how the dialogue was made, and a check of the new file needs them);
-    ``reset_kwargs["rendered"]`` says how its frames were made."""
+    partial file, fsync, read back and compared with what was written, then the final name, never over an existing
+    file. The recorded reset_kwargs stay as they were (they say how the dialogue was made, and a check of the new
+    file needs them); ``reset_kwargs["rendered"]`` says how its frames were made."""
     from rmdata.format import store
 
     rounds = tuple(replace(r, image=img) for r, img in zip(episode.rounds, images, strict=True))
