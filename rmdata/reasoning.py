@@ -36,6 +36,17 @@ def target_line(position, longitudinal, binormal, gripper: int) -> str:
             f"binormal axis {vec_text(binormal)}; gripper {'closed' if gripper else 'open'}.")
 
 
+def quoted_axis(text: str, name: str) -> np.ndarray | None:
+    """The longitudinal axis a text gives for the part ``name`` ("the carrot's longitudinal axis is [x, y, z]", as
+    the annotator's axis hints say it), or None.
+
+    >>> quoted_axis("Turn the fingers: the carrot's longitudinal axis is [0.931, -0.366, 0.000], not ...", "carrot")
+    array([ 0.931, -0.366,  0.   ])
+    """
+    m = re.search(rf"\b{re.escape(name)}'s longitudinal axis is {_VEC}", text)
+    return None if m is None else np.array([float(x) for x in m.groups()])
+
+
 @dataclass(frozen=True)
 class StatedTarget:
     position: np.ndarray

@@ -22,6 +22,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from rmdata.action import parse_action
+from rmdata.axes import direction_angle_deg
 from rmdata.collect.teachers import noise, oracle_euler
 from rmdata.collect.teachers.geometry import (
     ALIGN_XY,
@@ -51,7 +52,7 @@ from rmdata.collect.teachers.oracle_contact import contact_step
 from rmdata.collect.teachers.phrasing import Voice
 from rmdata.errors import ActionParseError
 from rmdata.instruction import Plan, plan_from_instruction
-from rmdata.reasoning import hint_kind, target_line
+from rmdata.reasoning import hint_kind, quoted_axis, target_line
 from rmdata.records import Conversation, GoalPose, Part, SceneInfo
 from rmdata.representation import AXIS, Representation, get_representation
 
@@ -62,6 +63,9 @@ DONE_CLAIM = "is already where the task wants it"  # how an answer says the part
 GRASP_ALIGN_XY = 0.015  # m: the gripper counts as over a part to grasp within this (the annotator says 2 cm is off)
 REPLACE_CLAIM = "place it closer to the centre"  # how an answer sets out to place a misplaced part again
 FIXED_CLAIM = "so its orientation is fixed here"  # how an answer says the gripper cannot turn
+# An axis hint quoting a part's axis this far (degrees, sign-free) from this round's table quotes an older table: the
+# part turned since (a still part's axes are held by the tracker, so they do not drift).
+AXIS_TURNED_DEG = 5.0
 _TASK_RE = re.compile(r"The task:\s*(.+?)\.?\s*$", re.M)
 
 
@@ -294,6 +298,16 @@ class _Solver:
             return (f"{quoted} I re-read the heights: the {src.name}'s centre is at z = {src.center[2]:.3f} and its "
                     f"top at about z = {top:.3f}; the table is z = 0, and every goal stays above it.")
         if kind == "wrong_axis":
+            said = quoted_axis(hint, src.name)
+            if said is not None and direction_angle_deg(said, src.longitudinal, signed=False) > AXIS_TURNED_DEG:
+                # The axis was read off the table of the round that erred; the part may have turned since (open
+                # fingers turning at its height push it): this round's table is the one to go by, and the
+                # reasoning says so rather than quote one axis and use another. Self-contained (no "that axis"):
+                # folding moves the quoted hint to the top of the turn.
+                return (f"{quoted} The {src.name}'s longitudinal axis {vec_text(said)} is from before the last move: "
+                        f"this round's table gives {vec_text(src.longitudinal)}, so the {src.name} has turned since. "
+                        "The lateral (binormal) axis must be perpendicular to the axis in this round's table, so "
+                        "that the fingers close across the part.")
             return (f"{quoted} The {src.name}'s longitudinal axis is {vec_text(src.longitudinal)}: the lateral "
                     "(binormal) axis must be perpendicular to it, so that the fingers close across the part.")
         if kind == "early_close":

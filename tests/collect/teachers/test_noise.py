@@ -166,6 +166,25 @@ def test_the_oracle_answers_the_hint_it_was_given(hint, words):
     assert f'The hint says: "{hint}"' in think and words in think
 
 
+def test_an_axis_hint_about_a_part_that_turned_since_goes_by_this_rounds_table():
+    # The hint quotes the carrot's axis from the table of the round that erred (yaw 0.4 + 0.55 rad); the carrot has
+    # turned since, and this round's table (yaw 0.4) gives another: the turn says so, and uses the table's.
+    old = np.array([np.cos(0.95), np.sin(0.95), 0.0])
+    hint = (f"Turn the fingers: the carrot's longitudinal axis is [{old[0]:.3f}, {old[1]:.3f}, 0.000], not the one "
+            "you used; the gripper's lateral axis must be perpendicular to it.")
+    text, _ = one_turn(CARROT, HOVERING, hint=hint)
+    think = text.split("</think>")[0]
+    assert f"axis [{old[0]:.3f}, {old[1]:.3f}, 0.000] is from before the last move" in think
+    assert "this round's table gives [0.921, 0.389, 0.000], so the carrot has turned since" in think
+    goal = parse_action(text)
+    assert abs(float(goal.binormal @ CARROT_PARTS[0].longitudinal)) < 1e-3  # across the table's axis
+    assert abs(float(goal.binormal @ old)) > 0.3  # not across the quoted one
+    # The table's own axis, quoted: nothing turned, nothing to say about it.
+    text, _ = one_turn(CARROT, HOVERING, hint=hint.replace(f"[{old[0]:.3f}, {old[1]:.3f}, 0.000]",
+                                                           "[0.921, 0.389, 0.000]"))
+    assert "before the last move" not in text and "longitudinal axis is [0.921, 0.389, 0.000]: the lateral" in text
+
+
 def _with_gripper_after(ctx, xyz):
     after = {**ctx.state_after, "gripper": {"position": list(xyz), "binormal": [0.0, 1.0, 0.0], "closed": False}}
     return RoundContext(**{**vars(ctx), "state_after": after})
