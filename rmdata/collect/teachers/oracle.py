@@ -64,8 +64,9 @@ GRASP_ALIGN_XY = 0.015  # m: the gripper counts as over a part to grasp within t
 REPLACE_CLAIM = "place it closer to the centre"  # how an answer sets out to place a misplaced part again
 FIXED_CLAIM = "so its orientation is fixed here"  # how an answer says the gripper cannot turn
 # An axis hint quoting a part's axis this far (degrees, sign-free) from this round's table quotes an older table: the
-# part turned since (a still part's axes are held by the tracker, so they do not drift).
-AXIS_TURNED_DEG = 5.0
+# part turned since (a still part's axes are held by the tracker, so they do not drift; 1 degree already shows in the
+# printed vector's second decimal).
+AXIS_TURNED_DEG = 1.0
 _TASK_RE = re.compile(r"The task:\s*(.+?)\.?\s*$", re.M)
 
 
