@@ -4,11 +4,12 @@ a part's outline in the image (``rmdata.sim.view.Outline``).
 A part's fit runs a few dozen small array steps per candidate frame (a 2-D convex hull, a minimum-area rectangle, a
 box's face distances, an ellipsoid's distances); through numpy each step costs its call set-up, a few microseconds,
 whatever the size, and a fit of a thousand points took ~1.7 ms, a third of what rmdata adds to a simulator round.
-Here each is one loop over the points (~0.85 ms a fit).
+Here each is one loop over the points (~0.65 ms a fit), and the medians a selection (``median``: the same order
+statistics as numpy's partition, so the same numbers).
 
 What ``rmdata.axes`` keeps: the PCA, the small eigen-decompositions and solves (numpy's LAPACK, as before), the
-medians, the choice among candidate frames and the labelling of the axes. These kernels only compute, with the
-formulas the numpy code had; ``tests/test_fit_kernels.py`` holds them to that code, written out there.
+choice among candidate frames and the labelling of the axes. These kernels only compute, with the formulas the
+numpy code had; ``tests/test_fit_kernels.py`` holds them to that code, written out there.
 
 Compiled on first use (~8-12 s, once per machine: ``rmdata doctor``, which the setup script runs, does it) and cached
 beside this file (numba's ``cache=True``; a read-only install caches in the user's cache folder); a process then
