@@ -1,7 +1,8 @@
 """Episodes per minute against a slow remote teacher, for 1, 2, 4, 8 worker processes.
 
 A stub OpenAI-compatible server (answers as the oracle, after ``--latency`` seconds per reply) runs as its own
-process on 127.0.0.1; ``run_collect`` collects 2·N episodes (at least 2) of a MetaWorld task with N workers. The
+process on 127.0.0.1; ``run_collect`` collects 4·N episodes of a MetaWorld task with N workers (with 2·N, the
+first round's start, all workers at once, and the last episode's tail weighed 3-8 % of the window at N = 8). The
 teacher's wait dominates each round, so N workers should come close to N times the serial rate: the figure printed
 is the speed-up over N=1 and its ratio to N (target >= 0.9). A stub with a fixed latency answers the workers in
 lock-step, the hardest case for a machine with fewer cores than workers: that is what CPU slots are for
@@ -32,7 +33,7 @@ def main() -> int:
     ap.add_argument("--task", default="mw_close_drawer", help="a MetaWorld task (light to create)")
     ap.add_argument("--workers", default="1,2,4,8", help="comma-separated worker counts; the first is the baseline")
     ap.add_argument("--latency", type=float, default=2.0, help="seconds the stub waits before every reply")
-    ap.add_argument("--episodes-per-worker", type=int, default=2)
+    ap.add_argument("--episodes-per-worker", type=int, default=4)
     ap.add_argument("--image-size", type=int, default=256)
     ap.add_argument("--executor", choices=("local", "ray"), default="local",
                     help="ray: the workers as Ray actors on a local Ray instance (started once, its cost apart)")
