@@ -68,12 +68,12 @@ def main() -> None:
     shown = (f"{args.episodes} test episodes of {args.rounds} rounds" if test
              else "the bundled datasets/rm65" if src.resolve() == RM65 else args.source)
     print(f"source: {shown} ({int(le['episodes'])} episodes, {int(le['frames'])} frames)")
-    _lerobot_rows(le, "(target >= 1.0")
+    _lerobot_rows(le, "target >= 1.0")
     print(f"rosbag2     rmdata {ros['rmdata_msgs_per_s']:8.1f} msgs/s     plain rosbags loop "
           f"{ros['plain_msgs_per_s']:8.1f} msgs/s     ratio {ros['ratio']:.2f}  (target >= 1.0)")
     if small is not None:
         print(f"LeRobot v3, a small export: {int(small['episodes'])} test episodes of {args.rounds} rounds")
-        _lerobot_rows(small, "(parity: the same LeRobot calls in one process")
+        _lerobot_rows(small, "parity: the same LeRobot calls in one process")
     if long is not None:
         print(f"LeRobot v3, {int(long['episodes'])} test episodes of {args.rounds} rounds, one turn each: rmdata "
               f"{long['rmdata_fps']:8.1f} frames/s ({long['rmdata_s']:.1f} s)   LeRobot's own loop "
@@ -82,8 +82,9 @@ def main() -> None:
 
 
 def _lerobot_rows(le: dict[str, float], note: str) -> None:
+    """The two LeRobot rows of one comparison, ``note`` in the first row's parentheses."""
     print(f"LeRobot v3  rmdata {le['rmdata_fps']:8.1f} frames/s   LeRobot's own loop {le['lerobot_fps']:8.1f} frames/s"
-          f"   ratio {le['ratio']:.2f}  {note}; rmdata wrote with {int(le['writers'])} process(es))")
+          f"   ratio {le['ratio']:.2f}  ({note}; rmdata wrote with {int(le['writers'])} process(es))")
     print(f"            LeRobot's writer alone, frames decoded beforehand {le['writer_fps']:8.1f} frames/s"
           f"   ratio {le['writer_ratio']:.2f}  (against LeRobot's calls alone: the cost of reading and crash safety, "
           "less what parallel writers gain)")
