@@ -7,10 +7,11 @@ what it may import. Nothing inside rmdata imports this root.
 
 from __future__ import annotations
 
-from rmdata.action import parse_action
-from rmdata.axes import part_from_points, rotation_from_axes
-from rmdata.dialogue import fold_hints
+from rmdata.dialogue.action import parse_action
+from rmdata.dialogue.folding import fold_hints
 from rmdata.errors import ActionParseError, EpisodeFormatError, RmdataError
+from rmdata.scene.fit import part_from_points
+from rmdata.scene.pose import rotation_from_axes
 from rmdata.version import __version__
 
 __all__ = [

@@ -1,5 +1,5 @@
 import sys
 
-from rmdata.cli import main
+from rmdata.cli.main import main
 
 sys.exit(main())

@@ -47,9 +47,9 @@ class TeacherError(RmdataError):
 
 
 class RepresentationError(RmdataError, ValueError):
-    """An orientation that cannot be written in the asked representation (``rmdata.representation``): axes of zero
-    length, parallel or far from perpendicular, a binormal that is not longitudinal x normal, or a matrix that is no
-    rotation."""
+    """An orientation that cannot be written in the asked representation (``rmdata.dialogue.representation``): axes of
+    zero length, parallel or far from perpendicular, a binormal that is not longitudinal x normal, or a matrix that is
+    no rotation."""
 
 
 class DatabaseError(RmdataError):

@@ -291,7 +291,7 @@ class EpisodeMeta:
     created: str
     schema_version: int = SCHEMA_VERSION
     failure: str = ""  # why a failed episode ended early (e.g. the teacher's server gave up); empty otherwise
-    representation: str = "axis"  # how orientations appear in its prompts and ACTIONs (rmdata.representation)
+    representation: str = "axis"  # how orientations appear in its prompts and ACTIONs (rmdata.dialogue.representation)
 
     def to_dict(self) -> dict:
         return {

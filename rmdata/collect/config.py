@@ -11,8 +11,8 @@ from rmdata.collect.annotators.base import Annotator
 from rmdata.collect.annotators.registry import make_annotator
 from rmdata.collect.teachers.base import Teacher
 from rmdata.collect.teachers.registry import make_teacher
+from rmdata.dialogue.representation import get_representation
 from rmdata.errors import ConfigError
-from rmdata.representation import get_representation
 from rmdata.sim.simulator import Simulator
 from rmdata.sim.tasks import DEFAULT_TASK, get_task
 

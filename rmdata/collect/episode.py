@@ -11,10 +11,10 @@ from datetime import UTC, datetime
 from rmdata.collect.annotators.base import Annotator, Command, EpisodeDropped, RoundContext, RoundView
 from rmdata.collect.cpu_slots import CpuSlot
 from rmdata.collect.teachers.base import Teacher
-from rmdata.dialogue import fold_hints
+from rmdata.dialogue.folding import fold_hints
+from rmdata.dialogue.representation import AXIS, Representation
 from rmdata.errors import ActionParseError, RmdataError, TeacherError
 from rmdata.records import Conversation, Episode, EpisodeMeta, Message, Round
-from rmdata.representation import AXIS, Representation
 from rmdata.sim.simulator import Simulator, can_rewind, encode_image
 from rmdata.version import __version__
 

@@ -23,7 +23,7 @@ from rmdata.collect.cpu_slots import CpuSlot
 from rmdata.collect.episode import TIMING_KEYS, run_episode
 from rmdata.collect.summary import CollectSummary, SeedResult
 from rmdata.collect.teachers.base import Teacher
-from rmdata.representation import get_representation
+from rmdata.dialogue.representation import get_representation
 from rmdata.sim.simulator import Simulator
 
 

@@ -315,7 +315,7 @@ def _action_warnings(episode: Episode) -> list[str]:
     """Rounds whose recorded action is not what their text's ACTION line parses to today (a parser change, or an
     edited file): replay executes the recorded action, as the collector did. The text is read in the episode's own
     representation (an Euler episode's ACTIONs hold angles)."""
-    from rmdata.representation import get_representation
+    from rmdata.dialogue.representation import get_representation
 
     parse = get_representation(episode.meta.representation).parse_action
     out = []

@@ -10,7 +10,7 @@ listed and skipped. The thresholds are ``AuditConfig`` fields. The checks, by ke
 - ``format``: share of folded assistant turns that are exactly the base prompt's ``<think>…</think>`` then
   ``<answer>…</answer>`` (whitespace around and between, nothing else). Threshold 100 %. ``rmdata validate
   --strict`` fails on the same turns and lists them.
-- ``target``: rounds with a parsed ACTION whose reasoning's target line (``rmdata.reasoning.stated_target``)
+- ``target``: rounds with a parsed ACTION whose reasoning's target line (``rmdata.dialogue.reasoning.stated_target``)
   disagrees with it: position off by more than 1 mm in a coordinate (plus 0.5 mm for the 3-decimal printing), an
   axis by more than 2°, or the gripper. Turns without a target line are counted, not judged. Threshold 0.
 - ``below_table``: ACTIONs with z < 0 (the table top in every task's frame). Threshold 0.
@@ -22,7 +22,7 @@ listed and skipped. The thresholds are ``AuditConfig`` fields. The checks, by ke
   share whose longitudinal axis turned more than 60° (sign-free): the scene table flip-flops. Threshold ≤ 0.5 %.
   The detail counts the elongated parts apart: a cube's axes are not determined, so they may turn freely.
 - ``size_jumps``: the share of the same pairs whose size changed more than 5 mm. Threshold ≤ 5 %.
-- ``generic_hints``: share of hints of a generic kind (``rmdata.reasoning.GENERIC_KINDS``: praise); the detail
+- ``generic_hints``: share of hints of a generic kind (``rmdata.dialogue.reasoning.GENERIC_KINDS``: praise); the detail
   gives the share of every kind. Threshold ≤ 20 %.
 - ``mistake_named``: of the rounds with a recorded teacher mistake and a round after them, the share whose next
   hint names that mistake (``MISTAKE_HINT``). Threshold ≥ 90 %.
@@ -52,7 +52,8 @@ from typing import Any
 
 import numpy as np
 
-from rmdata.axes import direction_angle_deg
+from rmdata.dialogue.reasoning import GENERIC_KINDS, MISTAKE_HINT, hint_kind
+from rmdata.dialogue.representation import AXIS, Representation, get_representation, stated_target_in
 from rmdata.errors import ConfigError, EpisodeFormatError
 from rmdata.format.audit_text import (
     echoes_hint,
@@ -62,9 +63,8 @@ from rmdata.format.audit_text import (
     sentence_templates,
     takes_up_hint,
 )
-from rmdata.reasoning import GENERIC_KINDS, MISTAKE_HINT, hint_kind
 from rmdata.records import Episode, GoalPose, Part, Round
-from rmdata.representation import AXIS, Representation, get_representation, stated_target_in
+from rmdata.scene.pose import direction_angle_deg
 
 PASS, WARN, INFO, NA = "PASS", "WARN", "INFO", "n/a"
 PROGRESS_MIN_FILES = 5  # fewer files read too fast for a bar to help

@@ -14,7 +14,7 @@ from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
-from rmdata.reasoning import hint_kind
+from rmdata.dialogue.reasoning import hint_kind
 from rmdata.records import Episode
 
 SCENE_FORMAT = (

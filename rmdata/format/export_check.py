@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rmdata.action import parse_action
+from rmdata.dialogue.action import parse_action
 from rmdata.errors import ActionParseError
 from rmdata.records import IMAGE_MARKER
 

@@ -37,7 +37,6 @@ from mcap.records import Message as McapMessage
 from mcap.records import Schema as McapSchema
 from mcap_protobuf.decoder import DecoderFactory
 
-from rmdata.axes import cross3
 from rmdata.format.schema_check import compile_schema
 from rmdata.records import (
     SCHEMA_VERSION,
@@ -50,6 +49,7 @@ from rmdata.records import (
     Round,
     SceneInfo,
 )
+from rmdata.scene.pose import cross3
 
 IMAGE_TOPIC, PARTS_TOPIC, TF_TOPIC = "/camera/image", "/scene/parts", "/tf"
 FOXGLOVE_SCHEMAS = {IMAGE_TOPIC: "foxglove.CompressedImage", PARTS_TOPIC: "foxglove.SceneUpdate",

@@ -11,7 +11,7 @@ trained on, so the two rows measure seen parts in unseen scenes and unseen parts
 - FB-IoU: the mean of the foreground IoU and the background IoU, summed over every query of the row;
 - the scene table: the part's box from the predicted mask and from the true one, both as ``rmdata scene`` builds it
   from a real camera (``rgbd.scene_from_rgbd``: the mask's pixels cleaned by depth, back-projected, the simulators'
-  fit ``rmdata.axes.part_from_points``), so that the difference is the segmenter's; the centres' distance and, for
+  fit ``rmdata.scene.fit.part_from_points``), so that the difference is the segmenter's; the centres' distance and, for
   elongated parts (the simulator's exact box and the true mask's box both at least ``ELONGATED`` times as long as
   wide), the longitudinal axes' angle (sign-free), per query where both masks give a box.
 """
@@ -31,7 +31,7 @@ from rmdata.records import Part
 from rmdata.segment.segmenter import Segmenter
 from rmdata.segment.train import read_queries
 
-# length / width from which a part's longitudinal axis is defined and counts in the axis error: rmdata.axes holds
+# length / width from which a part's longitudinal axis is defined and counts in the axis error: rmdata.scene.fit holds
 # extents within 15 % symmetry-equivalent
 ELONGATED = 1.15
 
@@ -168,7 +168,7 @@ def _box(name: str, frame: QueryFrame, mask: np.ndarray):
 def evaluate(segmenter: Segmenter, frames: list[QueryFrame], held_out: tuple[str, ...], *, min_pixels: int = 64,
              examples: int = 8) -> EvalReport:
     """Score ``segmenter`` on ``frames`` (module doc); keeps ``examples`` (part, rgb, predicted, true) for a grid."""
-    from rmdata.axes import direction_angle_deg
+    from rmdata.scene.pose import direction_angle_deg
 
     parts: dict[str, PartScore] = {}
     fb = {False: [0, 0, 0, 0], True: [0, 0, 0, 0]}
@@ -206,7 +206,7 @@ def evaluate(segmenter: Segmenter, frames: list[QueryFrame], held_out: tuple[str
                 score.centre_m.append(float(np.linalg.norm(got.center - want.center)))
                 # The longitudinal axis is only defined on an elongated part (a ball's or a cube's is any
                 # direction): the exact box must be elongated (a partly seen cube's points can read long), and so
-                # must the true mask's box, the reference (where its extents tie, rmdata.axes calls the axes
+                # must the true mask's box, the reference (where its extents tie, rmdata.scene.fit calls the axes
                 # equivalent and which one is "longitudinal" is arbitrary).
                 shape = frame.exact.get(name, want)
                 if all(box.size[0] >= ELONGATED * box.size[1] for box in (shape, want)):

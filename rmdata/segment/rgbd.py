@@ -2,9 +2,9 @@
 
 A frame (``RgbdFrame``: RGB, depth in metres, intrinsics K, world-to-camera extrinsic) and one boolean mask per named
 part (from the support-query segmenter, or any other) give the scene table the model reads. Per part, as the
-simulator adapters do (``rmdata.sim.simulator.deproject``, then the box fit ``rmdata.axes.part_from_points``, through
-a ``rmdata.sim.parts.PartTracker`` when one is given, so that axes do not flip between frames), after cleaning the
-pixels a real camera gets wrong and a simulator does not (``Cleaning``, defaults for an Intel RealSense D435i):
+simulator adapters do (``rmdata.sim.simulator.deproject``, then the box fit ``rmdata.scene.fit.part_from_points``,
+through a ``rmdata.sim.parts.PartTracker`` when one is given, so that axes do not flip between frames), after cleaning
+the pixels a real camera gets wrong and a simulator does not (``Cleaning``, defaults for an Intel RealSense D435i):
 
 1. **Erosion** by ``erode_px`` pixels: a mask's edge pixels mix foreground and background, in the mask (a
    segmenter's outline is a pixel or two off) and in the depth (stereo matching and the depth-to-colour alignment
@@ -65,10 +65,10 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from rmdata.axes import DegenerateCloudError, part_from_points
+from rmdata.dialogue.representation import get_representation
 from rmdata.errors import ConfigError
 from rmdata.records import SCHEMA_VERSION, GripperPose, Part, SceneInfo
-from rmdata.representation import get_representation
+from rmdata.scene.fit import DegenerateCloudError, part_from_points
 from rmdata.segment.images import as_binary_mask, rgb_problems
 from rmdata.sim.parts import POINTS, POINTS_OCCLUDED, PartTracker
 from rmdata.sim.simulator import Observation, deproject
@@ -291,7 +291,7 @@ class SceneResult:
 def scene_text(result: SceneResult, instruction: str | None = None, representation: str = "axis") -> str:
     """The text the collector builds from this scene: the round-1 user turn (base prompt, scene table, image marker,
     task) for an ``instruction``, else the scene table alone; in the ``axis`` (the paper's) or ``euler``
-    representation (``rmdata.representation``)."""
+    representation (``rmdata.dialogue.representation``)."""
     rep = get_representation(representation)
     return rep.render_scene(result.scene) if instruction is None else rep.first_prompt(result.scene, instruction)
 

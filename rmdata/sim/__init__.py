@@ -6,6 +6,6 @@
 ``doctor.py`` checks them; ``tasks.py`` is the task registry (``TASKS``, ``get_task``) over ``entry.py``'s
 ``TaskEntry``. One sub-package per simulator: ``maniskill/`` and ``metaworld/``, which never import each other.
 
-May import: the core (records, axes, errors...). Never collect, format, or anything above (import-linter's
-contracts in pyproject.toml). Importing the registry imports no simulator; a task's ``make`` does.
+May import: the scene geometry, the dialogue grammar and the records. Never collect, format, or anything above
+(import-linter's contracts in pyproject.toml). Importing the registry imports no simulator; a task's ``make`` does.
 """

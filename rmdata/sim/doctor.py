@@ -1,6 +1,6 @@
 """`rmdata doctor`: do the simulators' renderers work here? Says what is missing instead of a SAPIEN or MuJoCo
 traceback. Both are checked: SAPIEN (ManiSkill3) through Vulkan, MuJoCo (MetaWorld) through EGL or OSMesa. The scene
-table's compiled kernels (``rmdata.fit_kernels``: box fit, outline) are loaded first, compiled the first time on a
+table's compiled kernels (``rmdata.scene.kernels``: box fit, outline) are loaded first, compiled the first time on a
 machine (the setup script runs doctor), so that neither a render time here nor a collection's first episode carries
 their compilation."""
 
@@ -30,7 +30,7 @@ def _render_once(task: str, help_text: str) -> float:
 def check_renderer() -> str:
     """Create one task of each simulator, render one frame each, and report; raises RendererError with a fix when
     either cannot. MuJoCo goes first: ManiSkill imports mujoco too, and mujoco fixes its GL backend on import."""
-    from rmdata.fit_kernels import warm
+    from rmdata.scene.kernels import warm
     from rmdata.sim.rendering import MUJOCO_GL_HELP, VULKAN_HELP, select_gl_backend
     from rmdata.sim.tasks import DEFAULT_TASK
 

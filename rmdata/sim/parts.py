@@ -11,8 +11,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from rmdata.axes import follow_prior, part_from_points, share_inside
 from rmdata.records import Part, SceneInfo
+from rmdata.scene.fit import follow_prior, part_from_points, share_inside
 from rmdata.sim.view import Outline, view_notes
 
 POINTS = "points"
@@ -31,14 +31,14 @@ class PartTracker:
     arbitrary, and without memory it flips between rounds while the part stands still. Given the last Part, the
     estimate keeps its labelling and signs (``follow_prior``) unless the part really turned, and a partly occluded
     part whose visible points lie in its last box keeps that box (``HOLD_MARGIN``). A part's first estimate of an
-    episode uses the fixed rule of ``rmdata.axes``, so the same seed and moves give the same table; the adapters put
-    the tracker in their snapshots, so a restored scene reads as it did.
+    episode uses the fixed rule of ``rmdata.scene.fit``, so the same seed and moves give the same table; the adapters
+    put the tracker in their snapshots, so a restored scene reads as it did.
     """
 
     def __init__(self) -> None:
         self._last: dict[str, Part] = {}
         # The scene table's compiled kernels load at the simulator's start (~0.4 s), not in its first round.
-        from rmdata.fit_kernels import warm
+        from rmdata.scene.kernels import warm
 
         warm()
 
@@ -47,7 +47,7 @@ class PartTracker:
 
     def from_points(self, name: str, points: np.ndarray, occluded: bool) -> Part:
         """The part's box from its visible points, labelled as last round's where it did not turn (raises
-        ``rmdata.axes.DegenerateCloudError`` as ``part_from_points`` does); partly occluded and still, last round's
+        ``rmdata.scene.fit.DegenerateCloudError`` as ``part_from_points`` does); partly occluded and still, last round's
         box."""
         prior = self._last.get(name)
         if occluded and prior is not None and len(points) and share_inside(points, prior, HOLD_MARGIN) >= HOLD_SHARE:

@@ -109,7 +109,7 @@ def deproject(depth: np.ndarray, mask: np.ndarray, intrinsic: np.ndarray, extrin
     """World-frame points of the masked pixels with a depth return — the path a real RGB-D camera takes; row by row.
     ``bounds``: rows and columns (first, end) that hold every masked pixel, where the caller knows them (a part's
     ``Outline``): only that window is read. Pixel centres sit at +0.5 in the OpenCV convention."""
-    from rmdata.fit_kernels import masked_rays
+    from rmdata.scene.kernels import masked_rays
 
     y0, y1, x0, x1 = bounds if bounds is not None else (0, mask.shape[0], 0, mask.shape[1])
     # The camera-frame points less t in one compiled pass over the window (numpy's ~10 calls on the mask's pixels

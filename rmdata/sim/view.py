@@ -10,7 +10,7 @@ so the loop hands it these notes beside the image (``Conversation.seen``) and st
 frame is said: a hider must stand in front of the part by ``IN_FRONT`` (two touching parts at one depth do not
 hide each other), and cover more of its outline than the share that marks a table row as occluded.
 
-Pure numpy on pixels, the outline in one compiled pass (``rmdata.fit_kernels.outline_ring``): no simulator is
+Pure numpy on pixels, the outline in one compiled pass (``rmdata.scene.kernels.outline_ring``): no simulator is
 imported here.
 """
 
@@ -38,7 +38,7 @@ class Outline:
     def __init__(self, mask: np.ndarray, depth: np.ndarray, seg: np.ndarray, ring: int = RING) -> None:
         # One compiled pass over the mask's neighbourhood (``outline_ring``; tests/sim/test_view.py holds it to
         # scipy's morphology): numpy's dilation and max filter on the crop took ~0.1 ms a part, in a dozen calls.
-        from rmdata.fit_kernels import outline_ring
+        from rmdata.scene.kernels import outline_ring
 
         # area: the mask's pixels; border: whether it touches one; bounds: its box (rows, then columns, end-exclusive)
         self.n, self.ids, self.depth, self.beside, self.area, self.border, self.bounds = outline_ring(

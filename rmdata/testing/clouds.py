@@ -1,4 +1,4 @@
-"""Synthetic point clouds with known boxes, for the tests of the box fit (``rmdata.axes.part_from_points``): clouds
+"""Synthetic point clouds with known boxes, for the tests of the box fit (``rmdata.scene.fit.part_from_points``): clouds
 built in the object's own frame (x = longest edge, y = middle, z = shortest), placed by a rotation and a centre, and
 what a camera sees of them (only the surface turned toward it, sampled by projected area, with depth noise along the
 line of sight). Expected values come from these constructions, never from the code under test."""

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from rmdata.dialogue import fold_hints
+from rmdata.dialogue.folding import fold_hints
 from rmdata.records import (
     IMAGE_MARKER,
     Episode,

@@ -25,10 +25,10 @@ from pathlib import Path
 
 from rmdata.collect.collector import run_collect
 from rmdata.collect.config import CollectConfig
+from rmdata.dialogue.representation import get_representation
 from rmdata.errors import ConfigError, EpisodeFormatError
 from rmdata.format import store
 from rmdata.format.durable import write_text_atomic
-from rmdata.representation import get_representation
 from rmdata.sim.maniskill.tasks import SUITE_TASKS
 from rmdata.sim.metaworld.tasks import MW_TASKS
 from rmdata.sim.tasks import TASKS, get_task

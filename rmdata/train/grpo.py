@@ -50,7 +50,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from rmdata.dialogue import content_parts
+from rmdata.dialogue.folding import content_parts
 from rmdata.errors import ConfigError
 from rmdata.format.durable import fsync_path, write_text_atomic
 from rmdata.format.optimizer_state import load_optimizer_state, save_optimizer_state

@@ -13,10 +13,16 @@ from rmdata.collect.collector import run_collect
 from rmdata.collect.config import CollectConfig
 from rmdata.collect.replay import ReplayConfig, replay_episode
 from rmdata.collect.teachers.oracle_euler import AXIS_WORDS, orientation_line
+from rmdata.dialogue.representation import (
+    BASE_PROMPT_EULER,
+    EULER,
+    gripper_matrix,
+    matrix_to_rpy,
+    parse_scene_text_euler,
+)
 from rmdata.errors import ConfigError
 from rmdata.format.store import episode_files, load_episode
 from rmdata.records import GoalPose, GripperPose, Part
-from rmdata.representation import BASE_PROMPT_EULER, EULER, gripper_matrix, matrix_to_rpy, parse_scene_text_euler
 
 _TARGET_RE = re.compile(r"Target: position \[([^\]]+)\]; orientation \(roll, pitch, yaw\) \[([^\]]+)\] deg; "
                         r"gripper (open|closed)\.")

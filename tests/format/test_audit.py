@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rmdata.dialogue import fold_hints
+from rmdata.dialogue.folding import fold_hints
+from rmdata.dialogue.reasoning import target_line
 from rmdata.format.audit import (
     INFO,
     NA,
@@ -27,7 +28,6 @@ from rmdata.format.audit import (
 )
 from rmdata.format.audit_text import takes_up_hint
 from rmdata.format.store import FAILED_DIR, write_episode
-from rmdata.reasoning import target_line
 from rmdata.records import IMAGE_MARKER, Episode, GoalPose, GripperPose, Message, Outcome
 from rmdata.testing.episodes import make_scene, make_test_episode
 

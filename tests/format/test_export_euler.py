@@ -11,16 +11,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rmdata.action import parse_action
-from rmdata.axes import direction_angle_deg
-from rmdata.dialogue import fold_hints
+from rmdata.dialogue.action import parse_action
+from rmdata.dialogue.folding import fold_hints
+from rmdata.dialogue.reasoning import target_line
+from rmdata.dialogue.representation import AXIS, EULER, parse_scene_text_euler, stated_target_in
 from rmdata.errors import ConfigError
 from rmdata.format.export import ExportSelection
 from rmdata.format.exporters import ExportRequest, run_export
 from rmdata.format.store import write_episode
-from rmdata.reasoning import target_line
 from rmdata.records import Message
-from rmdata.representation import AXIS, EULER, parse_scene_text_euler, stated_target_in
+from rmdata.scene.pose import direction_angle_deg
 from rmdata.testing.episodes import make_scene, make_test_episode
 
 S = float(np.sqrt(0.5))

@@ -15,8 +15,8 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from rmdata.action import parse_action
-from rmdata.dialogue import fold_hints
+from rmdata.dialogue.action import parse_action
+from rmdata.dialogue.folding import fold_hints
 from rmdata.errors import ConfigError
 from rmdata.format import sft_export
 from rmdata.format.export import ExportSelection, SourceEpisode, iter_selected

@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 from scipy.ndimage import binary_dilation, binary_erosion
 
+from rmdata.dialogue.prompt import first_prompt, render_scene
 from rmdata.errors import ConfigError
-from rmdata.prompt import first_prompt, render_scene
 from rmdata.records import GripperPose, SceneInfo
 from rmdata.segment.rgbd import (
     NEUTRAL_GRIPPER,

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from rmdata.axes import part_from_points
 from rmdata.records import Part
+from rmdata.scene.fit import part_from_points
 from rmdata.sim.parts import POINTS_OCCLUDED, PartTracker
 from rmdata.sim.view import is_occluded, touches_border
 

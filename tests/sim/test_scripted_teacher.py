@@ -12,7 +12,7 @@ import pytest
 from rmdata.collect.annotators.scripted import ScriptedAnnotator
 from rmdata.collect.episode import run_episode
 from rmdata.collect.teachers.oracle import ScriptedTeacher
-from rmdata.reasoning import MISTAKE_HINT, hint_kind, stated_target
+from rmdata.dialogue.reasoning import MISTAKE_HINT, hint_kind, stated_target
 from rmdata.sim.tasks import TASKS
 
 FORMAT = re.compile(r"\s*<think>(?:(?!</?think>).)*</think>\s*<answer>(?:(?!</?answer>).)*</answer>\s*", re.S)

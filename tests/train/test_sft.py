@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from rmdata.cli import main
+from rmdata.cli.main import main
 from rmdata.errors import ConfigError
 from rmdata.format.store import load_episode
 from rmdata.format.trl_loss import IGNORE, label_spans

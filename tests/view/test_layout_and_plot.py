@@ -7,7 +7,7 @@ import json
 
 from mcap.reader import make_reader
 
-from rmdata.cli import main
+from rmdata.cli.main import main
 from rmdata.collect.episode import TIMING_KEYS
 from rmdata.format import store
 from rmdata.testing.episodes import make_test_episode

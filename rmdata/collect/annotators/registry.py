@@ -7,8 +7,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 from rmdata.collect.annotators.base import Annotator, NoAnnotator
+from rmdata.collect.registry import build
 from rmdata.errors import ConfigError
-from rmdata.registry import build
 
 
 def _replay(hints: str | Path | None = None, **_: object) -> Annotator:

@@ -5,7 +5,7 @@ cube first", "The cube was knocked over because the gripper is too low"), naming
 numbers. A confirmation ("That fixed it: the gripper is right over the carrot now.") only answers a correction:
 the move after a hint that named a problem, once the problem is gone.
 
-Every hint is of one of ``rmdata.reasoning.HINT_KINDS``, so that the oracle and the audit read it as meant.
+Every hint is of one of ``rmdata.dialogue.reasoning.HINT_KINDS``, so that the oracle and the audit read it as meant.
 """
 
 from __future__ import annotations
@@ -14,10 +14,10 @@ import random
 
 import numpy as np
 
-from rmdata.axes import direction_angle_deg
 from rmdata.collect.annotators.base import RoundContext
-from rmdata.instruction import plan_from_instruction
-from rmdata.reasoning import hint_kind, stated_parts, vec_text
+from rmdata.dialogue.instruction import plan_from_instruction
+from rmdata.dialogue.reasoning import hint_kind, stated_parts, vec_text
+from rmdata.scene.pose import direction_angle_deg
 
 GENERIC_SHARE = 0.2  # of the confirmations, the share said as the paper's generic "We are doing good, continue."
 MISREAD = 0.015  # m: a stated centre or height this far from the table's is a misreading worth a hint
@@ -37,7 +37,7 @@ def _knocked_deg(before: dict, after: dict) -> float:
 
 def _tilt_deg(q_wxyz) -> float:
     """How far a box-like part is from resting on one of its faces (0 = upright)."""
-    from rmdata.axes import quat_wxyz_to_matrix
+    from rmdata.scene.pose import quat_wxyz_to_matrix
 
     R = quat_wxyz_to_matrix(np.asarray(q_wxyz))
     return float(np.degrees(np.arccos(np.clip(np.abs(R[2, :]).max(), -1.0, 1.0))))

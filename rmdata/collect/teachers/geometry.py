@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from rmdata.axes import direction_angle_deg
-from rmdata.reasoning import vec_text
+from rmdata.dialogue.reasoning import vec_text
 from rmdata.records import Part, SceneInfo
+from rmdata.scene.pose import direction_angle_deg
 
 DOWN = np.array([0.0, 0.0, -1.0])
 PREGRASP_CLEARANCE = 0.08  # m above a part's top before descending onto it

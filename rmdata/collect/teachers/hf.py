@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from rmdata.dialogue import content_parts
+from rmdata.dialogue.folding import content_parts
 from rmdata.errors import ConfigError, TeacherError
 from rmdata.records import IMAGE_MARKER, Conversation, Image
 

@@ -29,7 +29,7 @@ from rmdata.collect.teachers.geometry import (
     grasp_binormal,
     grasp_height,
 )
-from rmdata.instruction import Plan
+from rmdata.dialogue.instruction import Plan
 from rmdata.records import Part, SceneInfo
 
 NOISE_KINDS = ("too_low", "off_y", "wrong_axis", "early_close")

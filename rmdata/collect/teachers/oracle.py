@@ -4,7 +4,7 @@ conversation only — never from simulator state — so that its dialogues are v
 It is reactive: every round it reads the *latest* scene table, works out which step of the plan the scene is in
 (gripper open/closed, part held or not, part over the target or not) and answers the next goal pose, with its
 reasoning written in the paper's style (scene analysis, step plan, axis derivation, collision offsets, the ACTION line,
-what to do next under each outcome), and it ends its reasoning with the target line (``rmdata.reasoning``): the
+what to do next under each outcome), and it ends its reasoning with the target line (``rmdata.dialogue.reasoning``): the
 numbers it outputs, as the ACTION prints them. It reads the hint and the feedback of the last user turn and answers
 them (quoting what they name), and never asks again for a pose just reported unreachable.
 
@@ -21,8 +21,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from rmdata.action import parse_action
-from rmdata.axes import direction_angle_deg
 from rmdata.collect.teachers import noise, oracle_euler
 from rmdata.collect.teachers.geometry import (
     ALIGN_XY,
@@ -50,11 +48,13 @@ from rmdata.collect.teachers.geometry import (
 )
 from rmdata.collect.teachers.oracle_contact import contact_step
 from rmdata.collect.teachers.phrasing import Voice
+from rmdata.dialogue.action import parse_action
+from rmdata.dialogue.instruction import Plan, plan_from_instruction
+from rmdata.dialogue.reasoning import hint_kind, quoted_axis, target_line
+from rmdata.dialogue.representation import AXIS, Representation, get_representation
 from rmdata.errors import ActionParseError
-from rmdata.instruction import Plan, plan_from_instruction
-from rmdata.reasoning import hint_kind, quoted_axis, target_line
 from rmdata.records import Conversation, GoalPose, Part, SceneInfo
-from rmdata.representation import AXIS, Representation, get_representation
+from rmdata.scene.pose import direction_angle_deg
 
 NOISE_KINDS = noise.NOISE_KINDS
 UNREACHABLE_FEEDBACK = "The last move did not reach its target"  # how the loop's feedback line starts

@@ -5,7 +5,7 @@ The geometry is the axis oracle's (it finds grasp axes as vectors), so the sente
 not said here; one orientation sentence in angles takes their place, derived from the goal it outputs: kept from
 the gripper, or pointing straight down with the fingers across the part (for a part lying flat, the gripper's yaw
 is the part's own, or 180 degrees from it: the grasp rule of the Euler prompt). The target line and the ACTION
-print the same angles, to the printed precision (``rmdata.representation``).
+print the same angles, to the printed precision (``rmdata.dialogue.representation``).
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ import re
 import numpy as np
 
 from rmdata.collect.teachers.geometry import vec_text
+from rmdata.dialogue.representation import EULER, angles_text, gripper_matrix, part_matrix, text_angles
 from rmdata.records import GoalPose, GripperPose, Part
-from rmdata.representation import EULER, angles_text, gripper_matrix, part_matrix, text_angles
 
 # A sentence that derives or quotes axes: the Euler reasoning says the orientation in angles instead.
 AXIS_WORDS = re.compile(r"\b(?:axis|axes|binormal|longitudinal|lateral)\b", re.I)

@@ -4,14 +4,14 @@ A model trained on one fixed sentence per situation learns the sentence, not the
 phrasing per sentence kind for a whole episode (a teacher speaks alike within one dialogue) and draws another for
 the next episode, reproducibly from the episode's seed. Every phrasing of a kind carries the same numbers, so the
 reasoning stays checkable whichever is used; the sentences that others read back (the table restatement, parsed by
-the scripted annotator, and the target line, read by the audit) have their forms in ``rmdata.reasoning``.
+the scripted annotator, and the target line, read by the audit) have their forms in ``rmdata.dialogue.reasoning``.
 """
 
 from __future__ import annotations
 
 import random
 
-from rmdata.reasoning import PART_LINES
+from rmdata.dialogue.reasoning import PART_LINES
 
 PHRASES: dict[str, tuple[str, ...]] = {
     "part": PART_LINES,

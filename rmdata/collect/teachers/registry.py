@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from rmdata.collect.registry import build
 from rmdata.collect.teachers.base import Teacher
-from rmdata.registry import build
 
 
 def _scripted(noise: float = 0.0, seed: int = 0, representation: str = "axis", **_: object) -> Teacher:

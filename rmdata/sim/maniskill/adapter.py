@@ -18,17 +18,16 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from rmdata.axes import (
-    DegenerateCloudError,
+from rmdata.errors import RendererError, SimulatorError
+from rmdata.records import GoalPose, GripperPose, Outcome, Part, SceneInfo
+from rmdata.scene.fit import DegenerateCloudError, part_from_box
+from rmdata.scene.pose import (
     angle_between_deg,
     axes_from_matrix,
     matrix_to_euler_xyz,
-    part_from_box,
     quat_wxyz_to_matrix,
     rotation_from_axes,
 )
-from rmdata.errors import RendererError, SimulatorError
-from rmdata.records import GoalPose, GripperPose, Outcome, Part, SceneInfo
 from rmdata.sim.parts import ExactBoxes, PartTracker
 from rmdata.sim.rendering import VULKAN_HELP
 from rmdata.sim.simulator import Observation, TaskInfo, deproject
@@ -253,7 +252,7 @@ class ManiSkillSim(ExactBoxes):
     def _mesh_part(self, name: str, actor) -> Part:
         pose = actor.pose
         p, R = _as_np(pose.p)[0].astype(np.float64), quat_wxyz_to_matrix(_as_np(pose.q)[0])
-        # One rule for exact boxes in every adapter (rmdata.axes.part_from_box): the actor's own axes by extent.
+        # One rule for exact boxes in every adapter (rmdata.scene.fit.part_from_box): the actor's own axes by extent.
         return part_from_box(name, self._local_vertices(name, actor) @ R.T + p, R)
 
     def _local_vertices(self, name: str, actor) -> np.ndarray:

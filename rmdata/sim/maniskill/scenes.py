@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import sapien
 
-from rmdata.axes import quat_wxyz_to_matrix
+from rmdata.scene.pose import quat_wxyz_to_matrix
 from rmdata.sim.maniskill.scene_kit import (
     STATIC_SPEED,
     X_TO_Z,

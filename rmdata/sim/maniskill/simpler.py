@@ -85,7 +85,7 @@ def make_simpler(task: str, **options):
 
 
 def _simpler_sim_class():
-    from rmdata.axes import matrix_to_euler_xyz
+    from rmdata.scene.pose import matrix_to_euler_xyz
     from rmdata.sim.maniskill.adapter import ManiSkillSim
 
     class SimplerSim(ManiSkillSim):

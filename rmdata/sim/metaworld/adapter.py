@@ -19,9 +19,10 @@ from importlib import metadata
 
 import numpy as np
 
-from rmdata.axes import DegenerateCloudError, angle_between_deg, frame_from_axes, part_from_box
 from rmdata.errors import RendererError, SimulatorError
 from rmdata.records import GoalPose, GripperPose, Outcome, Part, SceneInfo
+from rmdata.scene.fit import DegenerateCloudError, part_from_box
+from rmdata.scene.pose import angle_between_deg, frame_from_axes
 from rmdata.sim.metaworld.spec import VIEWS, MetaWorldTask, PartSpec
 from rmdata.sim.parts import ExactBoxes, PartTracker
 from rmdata.sim.rendering import MUJOCO_GL_HELP, select_gl_backend

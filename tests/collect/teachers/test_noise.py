@@ -8,14 +8,14 @@ import random
 import numpy as np
 import pytest
 
-from rmdata.action import parse_action
 from rmdata.collect.annotators.base import RoundContext
 from rmdata.collect.annotators.scripted import ScriptedAnnotator
 from rmdata.collect.teachers import noise
 from rmdata.collect.teachers.oracle import ScriptedTeacher
-from rmdata.instruction import plan_from_instruction
-from rmdata.prompt import first_prompt, round_prompt
-from rmdata.reasoning import MISTAKE_HINT, hint_kind, stated_target
+from rmdata.dialogue.action import parse_action
+from rmdata.dialogue.instruction import plan_from_instruction
+from rmdata.dialogue.prompt import first_prompt, round_prompt
+from rmdata.dialogue.reasoning import MISTAKE_HINT, hint_kind, stated_target
 from rmdata.records import Conversation, GripperPose, Message, Outcome, Part, SceneInfo
 
 STACK = "stack the green cube on top of the yellow cube"

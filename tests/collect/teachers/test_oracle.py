@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rmdata.action import parse_action
 from rmdata.collect.teachers.geometry import find_part
 from rmdata.collect.teachers.oracle import ScriptedTeacher
-from rmdata.instruction import plan_from_instruction
-from rmdata.prompt import first_prompt, round_prompt
+from rmdata.dialogue.action import parse_action
+from rmdata.dialogue.instruction import plan_from_instruction
+from rmdata.dialogue.prompt import first_prompt, round_prompt
 from rmdata.records import Conversation, GripperPose, Message, Part, SceneInfo
 
 
@@ -142,7 +142,7 @@ def test_what_the_image_shows_is_said_only_when_the_loop_says_it():
 
 
 def test_the_phrasing_is_one_per_episode_and_varies_across_episodes():
-    from rmdata.reasoning import stated_parts
+    from rmdata.dialogue.reasoning import stated_parts
 
     plate = box("plate", [0.05, 0.15, 0.008], [0.19, 0.19, 0.015])
     texts = {}

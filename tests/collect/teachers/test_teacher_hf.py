@@ -265,7 +265,7 @@ def test_factory_takes_the_collectors_arguments(tiny):
 
 def test_importing_the_teacher_is_light():
     # `rmdata --help` must stay fast: torch and transformers only when a teacher is built.
-    code = ("import sys, rmdata.cli, rmdata.collect.teachers.hf, rmdata.testing; "
+    code = ("import sys, rmdata.cli.main, rmdata.collect.teachers.hf, rmdata.testing; "
             "print(sorted(m for m in ('torch', 'transformers', 'cv2') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
@@ -302,7 +302,7 @@ def test_failed_episodes_are_stored_with_the_teacher_identity(teacher, tmp_path)
 
 
 def test_registry_and_cli_know_the_hf_teacher(tiny, tmp_path, capsys):
-    from rmdata.cli import main
+    from rmdata.cli.main import main
     from rmdata.collect.teachers.registry import make_teacher
 
     t = make_teacher("hf", model=str(tiny), seed=0, base_url=None, image_format="jpeg", device="cpu",

@@ -15,11 +15,11 @@ import cv2
 import numpy as np
 import pytest
 
-from rmdata.action import parse_action
 from rmdata.collect.annotators.base import NoAnnotator
 from rmdata.collect.episode import run_episode
 from rmdata.collect.teachers.openai import OpenAITeacher, make_openai_teacher, parse_teacher_options
 from rmdata.collect.teachers.oracle import ScriptedTeacher
+from rmdata.dialogue.action import parse_action
 from rmdata.errors import ActionParseError, ConfigError, TeacherError
 from rmdata.records import Conversation, Message
 from rmdata.sim.simulator import encode_image

@@ -2,7 +2,7 @@
 
 Expected values come from constructions independent of the code under test: scipy's extrinsic "xyz" Euler angles,
 elementary rotations written out by hand, texts spelled out by hand, and the axis representation's own renderers and
-parsers (rmdata.prompt, rmdata.action), which the Euler text must agree with on every pose.
+parsers (rmdata.dialogue.prompt, rmdata.dialogue.action), which the Euler text must agree with on every pose.
 """
 
 from __future__ import annotations
@@ -15,13 +15,17 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-import rmdata.representation as rep_module
-from rmdata.action import action_lists, parse_action
-from rmdata.axes import angle_between_deg, direction_angle_deg, frame_from_axes
-from rmdata.errors import ActionParseError, ConfigError, RepresentationError
-from rmdata.prompt import BASE_PROMPT, first_prompt, parse_scene_text, render_scene, round_prompt, scene_line_spans
-from rmdata.records import GoalPose, GripperPose, Part, SceneInfo
-from rmdata.representation import (
+import rmdata.dialogue.representation as rep_module
+from rmdata.dialogue.action import action_lists, parse_action
+from rmdata.dialogue.prompt import (
+    BASE_PROMPT,
+    first_prompt,
+    parse_scene_text,
+    render_scene,
+    round_prompt,
+    scene_line_spans,
+)
+from rmdata.dialogue.representation import (
     AXIS,
     BASE_PROMPT_EULER,
     EULER,
@@ -37,6 +41,9 @@ from rmdata.representation import (
     rpy_to_matrix,
     to_euler_text,
 )
+from rmdata.errors import ActionParseError, ConfigError, RepresentationError
+from rmdata.records import GoalPose, GripperPose, Part, SceneInfo
+from rmdata.scene.pose import angle_between_deg, direction_angle_deg, frame_from_axes
 
 # Each of the three printed angles is off by at most 0.05°, and a rotation composed of three factors is off by at most
 # the sum of its factors' errors (the angle between rotations is bi-invariant): 0.15° for any axis of the pose.
@@ -206,7 +213,8 @@ def test_axis_format_action_is_the_oracles_action_line():
 # The Euler member: its prompt, its scene table, its ACTION
 
 def test_euler_prompt_changes_only_the_axis_sentences():
-    assert BASE_PROMPT_EULER == resources.files("rmdata").joinpath("base_prompt_euler.txt").read_text(encoding="utf-8")
+    packaged = resources.files("rmdata.dialogue").joinpath("base_prompt_euler.txt").read_text(encoding="utf-8")
+    assert BASE_PROMPT_EULER == packaged
     assert EULER.base_prompt is BASE_PROMPT_EULER and "reconstruction" in EULER.prompt_source
     assert BASE_PROMPT_EULER.count("{}") == 3 and "\r" not in BASE_PROMPT_EULER
     a, e = BASE_PROMPT.split("\n"), BASE_PROMPT_EULER.split("\n")
@@ -425,7 +433,7 @@ def test_unreadable_actions_are_left_as_written_or_refused_when_strict():
 
 
 def test_the_format_hint_of_feedback_is_converted():
-    from rmdata.action import FORMAT_HINT
+    from rmdata.dialogue.action import FORMAT_HINT
 
     assert to_euler_text(f"Your answer could not be used. {FORMAT_HINT}") == \
            f"Your answer could not be used. {EULER_FORMAT_HINT}"

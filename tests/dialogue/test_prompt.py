@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import rmdata
-from rmdata.prompt import (
+from rmdata.dialogue.prompt import (
     BASE_PROMPT,
     first_prompt,
     parse_scene_text,
@@ -20,7 +20,7 @@ from rmdata.prompt import (
 )
 from rmdata.records import IMAGE_MARKER, GripperPose, Part, SceneInfo
 
-PROMPT_FILE = Path(rmdata.__file__).with_name("base_prompt.txt")
+PROMPT_FILE = Path(rmdata.__file__).parent / "dialogue" / "base_prompt.txt"
 
 # Sentences of the ReasonManip base prompt (paper appendix). "moving left: +y coordinate", "start this line strictly
 # with `ACTION:`" and "gripper opening/closing should be a standalone step." are the paper's wording as quoted in the
@@ -49,7 +49,7 @@ def test_base_prompt_holds_paper_sentence(sentence):
 
 
 def test_base_prompt_is_the_packaged_file_with_three_slots_in_order():
-    assert BASE_PROMPT == resources.files("rmdata").joinpath("base_prompt.txt").read_text(encoding="utf-8")
+    assert BASE_PROMPT == resources.files("rmdata.dialogue").joinpath("base_prompt.txt").read_text(encoding="utf-8")
     assert BASE_PROMPT.count("{}") == 3
     a = BASE_PROMPT.index("Scene information:{}")
     b = BASE_PROMPT.index("Scene observation:{}")

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from rmdata.axes import DegenerateCloudError, _canonical_sign, part_from_points
 from rmdata.errors import RmdataError
+from rmdata.scene.fit import DegenerateCloudError, _canonical_sign, part_from_points
 from rmdata.testing.clouds import (
     abs_cos,
     assert_frame_ok,
@@ -304,7 +304,7 @@ def test_four_points_is_enough():
 
 
 def test_row_medians_equal_numpys_median_of_each_rows_masked_values():
-    from rmdata.axes import _row_medians
+    from rmdata.scene.fit import _row_medians
 
     rng = np.random.default_rng(7)
     for _ in range(100):
@@ -318,7 +318,7 @@ def test_row_medians_equal_numpys_median_of_each_rows_masked_values():
 
 def test_subset_medians_equal_numpys_median_of_each_rows_subset():
     """One vector under many masks, with ties among its values (what a cap's side distances hold)."""
-    from rmdata.axes import _subset_medians
+    from rmdata.scene.fit import _subset_medians
 
     rng = np.random.default_rng(8)
     for _ in range(100):
@@ -331,7 +331,7 @@ def test_subset_medians_equal_numpys_median_of_each_rows_subset():
 
 
 def test_cross_is_numpys_bit_for_bit():
-    from rmdata.axes import cross3
+    from rmdata.scene.pose import cross3
 
     rng = np.random.default_rng(9)
     for _ in range(2000):

@@ -1,9 +1,9 @@
 """How orientations appear in the prompt and the ACTION: the paper's axis representation, and its Table-4 ablation,
 Euler angles.
 
-``axis`` (the paper's) is rmdata.prompt's scene table and rmdata.action's 10-number ACTION, unchanged. ``euler`` writes
-the same poses as roll, pitch and yaw in degrees, the ablation's "reformat all the orientations in the training data to
-the Euler representation":
+``axis`` (the paper's) is rmdata.dialogue.prompt's scene table and rmdata.dialogue.action's 10-number ACTION,
+unchanged. ``euler`` writes the same poses as roll, pitch and yaw in degrees, the ablation's "reformat all the
+orientations in the training data to the Euler representation":
 
     gripper: position [x, y, z]; orientation (roll, pitch, yaw) [r, p, y] deg; state open|closed
     <part name>: center [x, y, z]; size (l, w, h) [l, w, h]; orientation (roll, pitch, yaw) [r, p, y] deg
@@ -19,7 +19,7 @@ Off the lock, roll is read from what is left of R once yaw and pitch are undone,
 yaw's own reading loses digits) still composes back to itself to rounding.
 
 Which rotation a pose has (the matrix both representations share):
-- gripper: ``rmdata.axes.frame_from_axes``, columns (local x, y, z) = (binormal x longitudinal, binormal,
+- gripper: ``rmdata.scene.pose.frame_from_axes``, columns (local x, y, z) = (binormal x longitudinal, binormal,
   longitudinal): local z points, local y is the finger-opening direction (the Panda TCP frame). A Panda pointing down
   with its fingers opening along world y reads (180, 0, 180).
 - part: columns (longitudinal, normal x longitudinal, normal) = (l, -b, n), right-handed since det = l . ((n x l) x n)
@@ -48,7 +48,7 @@ from importlib import resources
 
 import numpy as np
 
-from rmdata.action import (
+from rmdata.dialogue.action import (
     FORMAT_HINT,
     ORTHO_TOLERANCE_DEG,
     ActionList,
@@ -58,9 +58,7 @@ from rmdata.action import (
     last_action_list,
     parse_action,
 )
-from rmdata.axes import axes_from_matrix, frame_from_axes
-from rmdata.errors import ActionParseError, ConfigError, RepresentationError
-from rmdata.prompt import (
+from rmdata.dialogue.prompt import (
     BASE_PROMPT,
     DECIMALS,
     fill_first_prompt,
@@ -70,8 +68,10 @@ from rmdata.prompt import (
     render_part,
     scene_line_spans,
 )
-from rmdata.reasoning import StatedTarget, stated_target, target_line
+from rmdata.dialogue.reasoning import StatedTarget, stated_target, target_line
+from rmdata.errors import ActionParseError, ConfigError, RepresentationError
 from rmdata.records import GoalPose, GripperPose, Part, SceneInfo
+from rmdata.scene.pose import axes_from_matrix, frame_from_axes
 
 LOCK_COS = 1e-12  # |cos(pitch)| below this is the gimbal lock: a matrix built at exactly ±90° has cos ~ 6e-17
 DEG_DECIMALS = 1
@@ -80,9 +80,10 @@ MAX_ANGLE_DEG = 360.0  # an ACTION angle beyond a full turn is no angle meant in
 AXIS_PROMPT_SOURCE = "the ReasonManip paper's base prompt (appendix), verbatim"
 EULER_PROMPT_SOURCE = ("rmdata's reconstruction of the Euler ablation's prompt (the paper does not print it): the "
                        "paper's base prompt with its sentences about axes replaced by their Euler-angle equivalents")
-BASE_PROMPT_EULER: str = resources.files("rmdata").joinpath("base_prompt_euler.txt").read_text(encoding="utf-8")
+BASE_PROMPT_EULER: str = (resources.files("rmdata.dialogue").joinpath("base_prompt_euler.txt")
+                          .read_text(encoding="utf-8"))
 if BASE_PROMPT_EULER.count("{}") != 3:  # the same three slots as the axis prompt: scene information, observation, task
-    raise RuntimeError("rmdata/base_prompt_euler.txt is damaged: it must hold exactly three {} slots")
+    raise RuntimeError("rmdata/dialogue/base_prompt_euler.txt is damaged: it must hold exactly three {} slots")
 
 EULER_FORMAT_HINT = ("End your answer with one standalone line: ACTION: np.array([x, y, z, roll, pitch, yaw, g]) "
                      "with plain decimal numbers, the angles in degrees.")
@@ -260,7 +261,7 @@ def _part_of(m: re.Match) -> Part:
 
 
 def scene_line_spans_euler(text: str) -> list[tuple[int, int, GripperPose | Part]]:
-    """Every Euler scene-table line in ``text``, as ``rmdata.prompt.scene_line_spans`` finds the axis ones."""
+    """Every Euler scene-table line in ``text``, as ``rmdata.dialogue.prompt.scene_line_spans`` finds the axis ones."""
     found = [(m, _gripper_of(m)) for m in _GRIPPER_RE.finditer(text)] + [(m, _part_of(m))
                                                                          for m in _PART_RE.finditer(text)]
     return sorted(((m.start(), m.start() + len(m.group(0).rstrip()), rec) for m, rec in found), key=lambda t: t[0])
@@ -268,7 +269,7 @@ def scene_line_spans_euler(text: str) -> list[tuple[int, int, GripperPose | Part
 
 def parse_scene_text_euler(text: str) -> SceneInfo | None:
     """The *last* Euler scene-information block in ``text`` as a SceneInfo (None if there is none): the gripper line
-    and the part lines after it, as ``rmdata.prompt.parse_scene_text`` reads the axis table."""
+    and the part lines after it, as ``rmdata.dialogue.prompt.parse_scene_text`` reads the axis table."""
     grippers = list(_GRIPPER_RE.finditer(text))
     if not grippers:
         return None
@@ -316,7 +317,8 @@ def _euler_numbers(R: np.ndarray) -> list[str]:
 
 
 # --------------------------------------------------------------------------------------------------------------------
-# Target lines: the goal a turn's reasoning states, as its ACTION prints it (``rmdata.reasoning`` for the axis form)
+# Target lines: the goal a turn's reasoning states, as its ACTION prints it (``rmdata.dialogue.reasoning`` for the
+# axis form)
 
 _EULER_TARGET_RE = re.compile(rf"^[ \t]*Target:[ \t]*position[ \t]*{_VEC};[ \t]*{_ORIENT};[ \t]*gripper[ \t]+"
                               r"(open|closed)\.?", re.M)

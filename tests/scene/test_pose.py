@@ -1,4 +1,4 @@
-"""The paper's rotation formula (rotation_from_axes) and the frame/quaternion/Euler helpers of rmdata.axes.
+"""The paper's rotation formula (rotation_from_axes) and the frame/quaternion/Euler helpers of rmdata.scene.fit.
 
 Expected values come from constructions independent of the code under test (scipy Rotations with fixed seeds, the
 elementary rotations built by hand, ManiSkill's own conversions).
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from rmdata.axes import (
+from rmdata.scene.pose import (
     angle_between_deg,
     axes_from_matrix,
     frame_from_axes,

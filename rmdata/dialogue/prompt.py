@@ -19,9 +19,9 @@ import numpy as np
 
 from rmdata.records import IMAGE_MARKER, GripperPose, Part, SceneInfo
 
-BASE_PROMPT: str = resources.files("rmdata").joinpath("base_prompt.txt").read_text(encoding="utf-8")
+BASE_PROMPT: str = resources.files("rmdata.dialogue").joinpath("base_prompt.txt").read_text(encoding="utf-8")
 if BASE_PROMPT.count("{}") != 3:  # the template's three slots: scene information, scene observation, task
-    raise RuntimeError("rmdata/base_prompt.txt is damaged: it must hold exactly three {} slots")
+    raise RuntimeError("rmdata/dialogue/base_prompt.txt is damaged: it must hold exactly three {} slots")
 
 DECIMALS = 3
 
@@ -65,7 +65,7 @@ def _fill(template: str, *values: str) -> str:
 
 def fill_first_prompt(template: str, scene_text: str, instruction: str) -> str:
     """Round 1's user turn from any base prompt with the paper's three slots and an already rendered scene table
-    (``rmdata.representation`` fills its Euler variant the same way)."""
+    (``rmdata.dialogue.representation`` fills its Euler variant the same way)."""
     return _fill(template, "\n" + scene_text, " " + IMAGE_MARKER, instruction)
 
 

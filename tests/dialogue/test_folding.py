@@ -8,7 +8,7 @@ import re
 
 import pytest
 
-from rmdata.dialogue import fold_hints, fold_into
+from rmdata.dialogue.folding import fold_hints, fold_into
 from rmdata.errors import RmdataError
 from rmdata.records import Message
 

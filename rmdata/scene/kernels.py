@@ -1,4 +1,4 @@
-"""The scene table's inner loops over points and pixels, compiled with numba: the box fit's (``rmdata.axes``) and
+"""The scene table's inner loops over points and pixels, compiled with numba: the box fit's (``rmdata.scene.fit``) and
 a part's outline in the image (``rmdata.sim.view.Outline``).
 
 A part's fit runs a few dozen small array steps per candidate frame (a 2-D convex hull, a minimum-area rectangle, a
@@ -7,9 +7,9 @@ whatever the size, and a fit of a thousand points took ~1.7 ms, a third of what 
 Here each is one loop over the points (~0.65 ms a fit), and the medians a selection (``median``: the same order
 statistics as numpy's partition, so the same numbers).
 
-What ``rmdata.axes`` keeps: the PCA, the small eigen-decompositions and solves (numpy's LAPACK, as before), the
+What ``rmdata.scene.fit`` keeps: the PCA, the small eigen-decompositions and solves (numpy's LAPACK, as before), the
 choice among candidate frames and the labelling of the axes. These kernels only compute, with the formulas the
-numpy code had; ``tests/test_fit_kernels.py`` holds them to that code, written out there.
+numpy code had; ``tests/scene/test_kernels.py`` holds them to that code, written out there.
 
 Compiled on first use (~8-12 s, once per machine: ``rmdata doctor``, which the setup script runs, does it) and cached
 beside this file (numba's ``cache=True``; a read-only install caches in the user's cache folder); a process then
@@ -292,7 +292,7 @@ def rect_frame(centered: np.ndarray, normal: np.ndarray) -> np.ndarray:
 @_compiled
 def share_in_box(points: np.ndarray, center: np.ndarray, frame: np.ndarray, half: np.ndarray) -> float:
     """Share of ``points`` (N, 3; N > 0) whose offset from ``center`` lies within ``half`` along each row of
-    ``frame`` (``rmdata.axes.share_inside``)."""
+    ``frame`` (``rmdata.scene.fit.share_inside``)."""
     n = points.shape[0]
     inside = 0
     for j in range(n):
@@ -333,7 +333,7 @@ def masked_rays(depth: np.ndarray, mask: np.ndarray, y0: int, y1: int, x0: int, 
 @_compiled
 def quadric_gram(u: np.ndarray) -> np.ndarray:
     """M^T M of the design matrix [x², y², xy, z², x, y, z, 1] of the points ``u`` (N, 3), summed point by point
-    rather than built (N x 8): the normal matrix of ``rmdata.axes._upright_ellipsoid``'s algebraic fit."""
+    rather than built (N x 8): the normal matrix of ``rmdata.scene.fit._upright_ellipsoid``'s algebraic fit."""
     G = np.zeros((8, 8))
     row = np.empty(8)
     for j in range(u.shape[0]):

@@ -1,5 +1,5 @@
 """The long help texts of the command line (``rmdata eval --help``, ``audit --help``, ``export --help``): prose that
-explains a command's output, kept apart so that ``cli.py`` stays the parser and the calls."""
+explains a command's output, kept apart so that ``main.py`` stays the parser and the calls."""
 
 EVAL_HELP = """\
 Evaluate a policy on its own (no hints) over the paper's tasks; every episode is kept, successes and failures, under

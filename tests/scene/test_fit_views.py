@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from rmdata.axes import TIE_RATIO, follow_prior, part_from_points
 from rmdata.records import Part
+from rmdata.scene.fit import TIE_RATIO, follow_prior, part_from_points
 from rmdata.testing.clouds import (
     angle_deg,
     assert_frame_ok,

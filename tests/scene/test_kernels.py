@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
 
-from rmdata import fit_kernels as K
-from rmdata.axes import TIE_RATIO, UP, _median, _upright_ellipsoid
+from rmdata.scene import kernels as K
+from rmdata.scene.fit import TIE_RATIO, UP, _median, _upright_ellipsoid
 
 
 def _clouds(rng: np.random.Generator):
@@ -165,7 +165,7 @@ def test_the_quadric_kernels_equal_numpy():
 
 
 def _reference_ellipsoid(centered, frame_in, ext_in):
-    """rmdata.axes._upright_ellipsoid as numpy wrote it before the kernels."""
+    """rmdata.scene.fit._upright_ellipsoid as numpy wrote it before the kernels."""
     s = float(ext_in.max())
     u = centered / s
     x, y, z = u.T
@@ -223,8 +223,8 @@ def test_upright_ellipsoid_equals_numpy(case):
 
 
 def test_share_inside_counts_as_numpy():
-    from rmdata.axes import share_inside
     from rmdata.records import Part
+    from rmdata.scene.fit import share_inside
 
     rng = np.random.default_rng(7)
     for _ in range(300):

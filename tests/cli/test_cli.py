@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 
 import rmdata
+from rmdata.dialogue.reasoning import GENERIC_KINDS, hint_kind
 from rmdata.format import store
-from rmdata.reasoning import GENERIC_KINDS, hint_kind
 from rmdata.testing.episodes import make_test_episode
 
 RMDATA = [sys.executable, "-m", "rmdata"]

@@ -11,10 +11,10 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from rmdata.cli_help import AUDIT_HELP, EVAL_HELP, EXPORT_HELP
-from rmdata.cli_segment import add_scene_parser, add_segment_parsers
-from rmdata.cli_train import add_train_parsers
-from rmdata.cli_view import add_view_parser
+from rmdata.cli.help import AUDIT_HELP, EVAL_HELP, EXPORT_HELP
+from rmdata.cli.segment import add_scene_parser, add_segment_parsers
+from rmdata.cli.train import add_train_parsers
+from rmdata.cli.view import add_view_parser
 from rmdata.errors import EXIT_FAIL, EXIT_OK, EXIT_USAGE, RmdataError
 from rmdata.version import __version__
 

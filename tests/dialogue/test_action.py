@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rmdata.action import ORTHO_TOLERANCE_DEG, UNIT_TOLERANCE, parse_action
+from rmdata.dialogue.action import ORTHO_TOLERANCE_DEG, UNIT_TOLERANCE, parse_action
 from rmdata.errors import ActionParseError, RmdataError
 from rmdata.records import GoalPose
 

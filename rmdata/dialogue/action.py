@@ -8,8 +8,8 @@ After the list, the ACTION line may hold only the wrapper's closing parenthesis,
 ``#`` comment; code there (``+ f()``, ``.tolist()``, ``* 2``) is refused, since it would change what the line means.
 
 Finding the ACTION line and reading its list (``last_action_list``, ``action_lists``) knows nothing of what the numbers
-mean, so that another orientation format (``rmdata.representation``'s Euler angles) reads its lists the same way;
-``goal_from_axis_values`` gives the 10 numbers of this, the paper's, format their meaning.
+mean, so that another orientation format (``rmdata.dialogue.representation``'s Euler angles) reads its lists the same
+way; ``goal_from_axis_values`` gives the 10 numbers of this, the paper's, format their meaning.
 """
 
 from __future__ import annotations

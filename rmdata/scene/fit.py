@@ -1,4 +1,5 @@
-"""The axis representation: a box fit to a part's visible surface points, and the paper's rotation formula.
+"""The box fit of the axis representation: a part's box from its visible surface points (the pose algebra, with the
+paper's rotation formula, is ``rmdata.scene.pose``).
 
 Box fit (``part_from_points``): a camera sees only the faces turned toward it, so the points lie ON some faces of the
 part's box. Candidate frames (PCA's axes; PCA's normal with the minimum-area rectangle around the points in its
@@ -36,6 +37,7 @@ import numpy as np
 
 from rmdata.errors import RmdataError
 from rmdata.records import Part
+from rmdata.scene.pose import cross3
 
 MIN_POINTS = 4
 # Eigenvalue ratio above which two PCA axes count as undetermined (a cube's faces give 1.0; a 4:3 box gives 0.56).
@@ -110,27 +112,18 @@ def _signed(v: np.ndarray, ref: np.ndarray | None, prefer_up: bool) -> np.ndarra
     return _canonical_sign(v, prefer_up)
 
 
-def cross3(a, b) -> np.ndarray:
-    """a x b of two 3-vectors (arrays or sequences) in float64: the very products and differences ``np.cross``
-    computes, so the same bits, without its general-shape set-up, which costs ~20 times the arithmetic on one pair
-    (a box fit takes a dozen; the exporters build rotations per part per round)."""
-    a0, a1, a2 = a.tolist() if isinstance(a, np.ndarray) else a
-    b0, b1, b2 = b.tolist() if isinstance(b, np.ndarray) else b
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
-
-
 def _median(x: np.ndarray) -> float:
-    """``np.median`` of a 1-D finite array, to the bit (``fit_kernels.median``: selection in compiled code, without
+    """``np.median`` of a 1-D finite array, to the bit (``kernels.median``: selection in compiled code, without
     np.median's general set-up, ~20 us a call; a fit takes several)."""
-    from rmdata.fit_kernels import median
+    from rmdata.scene.kernels import median
 
     return float(median(np.ascontiguousarray(x, dtype=np.float64)))
 
 
 def _rect_frame(centered: np.ndarray, normal: np.ndarray) -> np.ndarray:
-    """Rows: the minimum-area rectangle's long side, its short side, the normal (``fit_kernels.rect_frame``: the
+    """Rows: the minimum-area rectangle's long side, its short side, the normal (``kernels.rect_frame``: the
     projection on the plane ⟂ normal, its hull and the rectangles over the hull's edges, in one compiled call)."""
-    from rmdata.fit_kernels import rect_frame
+    from rmdata.scene.kernels import rect_frame
 
     return rect_frame(centered, np.ascontiguousarray(normal, dtype=np.float64))
 
@@ -141,7 +134,7 @@ class _Box:
     def __init__(self, rows: np.ndarray, frame: np.ndarray):
         """``rows``: the centred cloud transposed, (3, N) and contiguous (a reduction along rows is ~10 times faster
         than down the columns of (N, 3))."""
-        from rmdata.fit_kernels import box_faces
+        from rmdata.scene.kernels import box_faces
 
         self.frame = frame
         # Every point is inside its tight box; on a face when its distance to the nearest face is ~0.
@@ -179,7 +172,7 @@ def _upright_ellipsoid(centered: np.ndarray, box: _Box,
     distances first-order (Sampson). The in-plane axes are the quadric's, or the box's where it is round in plane
     (a ball: every yaw fits; the box's frame is the one the tracker keeps). ``within``: the caller's bound on that
     distance; an ellipsoid no closer is None at once (a distance is >= 0: a bound of 0 rules out every one)."""
-    from rmdata.fit_kernels import quadric_distances, quadric_gram, spans
+    from rmdata.scene.kernels import quadric_distances, quadric_gram, spans
 
     if not within > 0:
         return None
@@ -413,7 +406,7 @@ def follow_prior(prior: Part, part: Part) -> Part:
 
 def share_inside(points: np.ndarray, part: Part, margin: float) -> float:
     """Share of the points within ``margin`` (m) of the inside of the part's box."""
-    from rmdata.fit_kernels import share_in_box
+    from rmdata.scene.kernels import share_in_box
 
     pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     if not len(pts):
@@ -437,81 +430,3 @@ def part_from_box(name: str, points: np.ndarray, R: np.ndarray, source: str = "m
     nor = _canonical_sign(R[:, ni], prefer_up=True)
     return Part(name, R @ ((lo + hi) / 2), [ext[li], ext[bi], ext[ni]], lon, nor, cross3(lon, nor),
                 n_points=len(local), source=source)
-
-
-def _unit(v: np.ndarray, what: str) -> np.ndarray:
-    v = np.asarray(v, dtype=np.float64).reshape(3)
-    n = np.linalg.norm(v)
-    if not np.isfinite(n) or n < 1e-9:
-        raise ValueError(f"{what} has zero length")
-    return v / n
-
-
-def rotation_from_axes(l: np.ndarray, b: np.ndarray, l0: np.ndarray, b0: np.ndarray) -> np.ndarray:
-    """The paper's formula R = l·l0ᵀ + b·b0ᵀ + (l×b)(l0×b0)ᵀ: the rotation that takes the gripper's initial
-    longitudinal/binormal axes (l0, b0) to the target ones (l, b). All four must be unit and l ⟂ b, l0 ⟂ b0.
-    """
-    l, b, l0, b0 = (_unit(v, n) for v, n in ((l, "l"), (b, "b"), (l0, "l0"), (b0, "b0")))
-    return np.outer(l, l0) + np.outer(b, b0) + np.outer(np.cross(l, b), np.cross(l0, b0))
-
-
-def frame_from_axes(l: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Rotation matrix whose columns are the gripper's local x, y, z in the world, for a gripper whose local z is the
-    longitudinal (pointing) axis and local y the binormal (finger-opening) axis — the Panda TCP convention."""
-    l, b = _unit(l, "l"), _unit(b, "b")
-    return np.stack([np.cross(b, l), b, l], axis=1)
-
-
-def axes_from_matrix(R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Inverse of ``frame_from_axes``: (longitudinal, binormal) = (local z, local y) in the world."""
-    R = np.asarray(R, dtype=np.float64)
-    return R[:, 2].copy(), R[:, 1].copy()
-
-
-def matrix_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
-    x, y, z, w = Rotation.from_matrix(R).as_quat()
-    return np.array([w, x, y, z])
-
-
-def quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
-    w, x, y, z = np.asarray(q, dtype=np.float64)
-    return Rotation.from_quat([x, y, z, w]).as_matrix()
-
-
-def matrix_to_euler_xyz(R: np.ndarray) -> np.ndarray:
-    """Intrinsic XYZ Euler angles (radians; R = Rx·Ry·Rz), the form ManiSkill3's ``pd_ee_pose`` controller takes."""
-    import warnings
-
-    from scipy.spatial.transform import Rotation
-
-    with warnings.catch_warnings():
-        # At gimbal lock scipy still returns angles that compose to R (it fixes the third at zero); only the
-        # decomposition is not unique, which the controller does not care about.
-        warnings.simplefilter("ignore", UserWarning)
-        return Rotation.from_matrix(R).as_euler("XYZ")
-
-
-def angle_between_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
-    c = (np.trace(np.asarray(Ra).T @ np.asarray(Rb)) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
-
-
-def direction_angle_deg(a: np.ndarray, b: np.ndarray, *, signed: bool = True) -> float:
-    """Angle between two directions in degrees; ``signed=False`` when a direction and its opposite are the same
-    (a gripper's two fingers are alike, a part's axis has no sign of its own): then at most 90. A zero vector is as
-    far as can be (180, or 90 sign-free).
-
-    >>> direction_angle_deg([1, 0, 0], [-1, 0, 0]), direction_angle_deg([1, 0, 0], [-1, 0, 0], signed=False)
-    (180.0, 0.0)
-    """
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    na, nb = float(np.linalg.norm(a)), float(np.linalg.norm(b))
-    if na < 1e-9 or nb < 1e-9:
-        return 180.0 if signed else 90.0
-    c = float(a @ b) / (na * nb)
-    return float(np.degrees(np.arccos(np.clip(c if signed else abs(c), -1.0, 1.0))))
-
