@@ -96,10 +96,6 @@ def _unit3(v) -> tuple[float, float, float] | None:
     return x / n, y / n, z / n
 
 
-def _cross(a, b) -> tuple[float, float, float]:
-    return a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
-
-
 _IDENTITY = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
 
@@ -114,9 +110,9 @@ def _frame_xy(x_axis, y_hint) -> tuple[tuple[float, ...], tuple[float, ...], tup
     if y is None:
         # Any perpendicular: cross with the world axis least aligned with x.
         k = min(range(3), key=lambda i: abs(x[i]))
-        y = _unit3(_cross(x, [1.0 if i == k else 0.0 for i in range(3)]))
+        y = _unit3(cross3(x, [1.0 if i == k else 0.0 for i in range(3)]).tolist())
         assert y is not None
-    return x, y, _cross(x, y)
+    return x, y, tuple(cross3(x, y).tolist())
 
 
 def rotation_xy(x_axis: np.ndarray, y_hint: np.ndarray) -> np.ndarray:

@@ -113,19 +113,39 @@ def _signed(v: np.ndarray, ref: np.ndarray | None, prefer_up: bool) -> np.ndarra
 
 
 def _median(x: np.ndarray) -> float:
-    """``np.median`` of a 1-D finite array, to the bit (``kernels.median``: selection in compiled code, without
-    np.median's general set-up, ~20 us a call; a fit takes several)."""
-    from rmdata.scene.kernels import median
-
-    return float(median(np.ascontiguousarray(x, dtype=np.float64)))
+    """``np.median`` of a non-empty 1-D array: its middle entry, or the mean of the two middle ones, by
+    ``np.partition`` (np.median's general set-up costs more than the selection; a fit takes several)."""
+    h = len(x) // 2
+    if len(x) % 2:
+        return float(np.partition(x, h)[h])
+    lo, hi = np.partition(x, (h - 1, h))[h - 1:h + 1]
+    return float(lo + hi) / 2
 
 
 def _rect_frame(centered: np.ndarray, normal: np.ndarray) -> np.ndarray:
-    """Rows: the minimum-area rectangle's long side, its short side, the normal (``kernels.rect_frame``: the
-    projection on the plane ⟂ normal, its hull and the rectangles over the hull's edges, in one compiled call)."""
-    from rmdata.scene.kernels import rect_frame
+    """Rows: the minimum-area rectangle's long side, its short side (normal x long side), the normal: the rectangle
+    OpenCV's ``minAreaRect`` finds (rotating calipers over the hull) around the points projected on the plane
+    perpendicular to ``normal`` (unit)."""
+    import cv2
 
-    return rect_frame(centered, np.ascontiguousarray(normal, dtype=np.float64))
+    e1 = cross3(normal, [1.0, 0.0, 0.0])
+    if np.linalg.norm(e1) < 1e-6:
+        e1 = cross3(normal, [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = cross3(normal, e1)
+    # In millimetres: OpenCV takes float32 points and its caliper tests use absolute epsilons; at the scale of a
+    # part in metres (a few centimetres) they would merge hull vertices that are not the same.
+    xy = (centered @ np.stack([e1, e2], axis=1) * 1000.0).astype(np.float32)
+    _, (w, h), angle = cv2.minAreaRect(xy)
+    if min(w, h) > 1e-6 * max(w, h):
+        t = np.radians(angle)
+        d = (np.cos(t), np.sin(t)) if w >= h else (-np.sin(t), np.cos(t))  # the angle is the width side's
+    else:  # points on one line (OpenCV's angle is unreliable there, its rectangle flat): the line's direction
+        d = np.linalg.eigh(xy.T.astype(np.float64) @ xy)[1][:, 1]
+    a = d[0] * e1 + d[1] * e2
+    a -= normal * float(a @ normal)
+    a /= np.linalg.norm(a)
+    return np.stack([a, cross3(normal, a), normal])
 
 
 class _Box:
@@ -134,19 +154,20 @@ class _Box:
     def __init__(self, rows: np.ndarray, frame: np.ndarray):
         """``rows``: the centred cloud transposed, (3, N) and contiguous (a reduction along rows is ~10 times faster
         than down the columns of (N, 3))."""
-        from rmdata.scene.kernels import box_faces
-
         self.frame = frame
-        # Every point is inside its tight box; on a face when its distance to the nearest face is ~0.
-        self.lo, self.hi, self.face_dist = box_faces(frame @ rows)
+        local = frame @ rows
+        self.lo, self.hi = local.min(axis=1), local.max(axis=1)
         self.ext = self.hi - self.lo
+        # Every point is inside its tight box; on a face when its distance to the nearest face is ~0: along each
+        # axis min(p - lo, hi - p) = ext / 2 - |p - mid|.
+        mid = ((self.lo + self.hi) / 2)[:, None]
+        self.face_dist = _median((self.ext[:, None] / 2 - np.abs(local - mid)).min(axis=0))
 
     @property
     def volume(self) -> float:
         """The box's volume, each extent at least 1 mm: a flat sheet still compares by its area (asked only where a
-        prior box is compared; numpy's product, in its order)."""
-        e0, e1, e2 = (max(float(e), 1e-3) for e in self.ext)
-        return e0 * e1 * e2
+        prior box is compared)."""
+        return float(np.prod(np.maximum(self.ext, 1e-3)))
 
 
 def _candidate_frames(centered: np.ndarray, evals: np.ndarray, evecs: np.ndarray) -> list[np.ndarray]:
@@ -172,14 +193,15 @@ def _upright_ellipsoid(centered: np.ndarray, box: _Box,
     distances first-order (Sampson). The in-plane axes are the quadric's, or the box's where it is round in plane
     (a ball: every yaw fits; the box's frame is the one the tracker keeps). ``within``: the caller's bound on that
     distance; an ellipsoid no closer is None at once (a distance is >= 0: a bound of 0 rules out every one)."""
-    from rmdata.scene.kernels import quadric_distances, quadric_gram, spans
-
     if not within > 0:
         return None
 
     s = float(box.ext.max())
     u = centered / s  # unit scale: a conditioned design matrix
-    theta = np.linalg.eigh(quadric_gram(u))[1][:, 0]  # the null vector (least squares): 8x8, not an SVD of N x 8
+    M = np.empty((8, len(u)))  # the design matrix's columns as rows: [x², y², xy, z², x, y, z, 1]
+    M[4:7] = u.T
+    M[0], M[1], M[2], M[3], M[7] = M[4] * M[4], M[5] * M[5], M[4] * M[5], M[6] * M[6], 1.0
+    theta = np.linalg.eigh(M @ M.T)[1][:, 0]  # the null vector (least squares): 8x8, not an SVD of N x 8
     A = np.array([[theta[0], theta[2] / 2, 0.0], [theta[2] / 2, theta[1], 0.0], [0.0, 0.0, theta[3]]])
     if theta[3] < 0:
         A, theta = -A, -theta
@@ -190,7 +212,9 @@ def _upright_ellipsoid(centered: np.ndarray, box: _Box,
     K = float(c0 @ A @ c0 - theta[7])
     if K <= 0:
         return None
-    dist = _median(quadric_distances(u, A, c0, K)) * s
+    d = u - c0
+    g = d @ A  # half the quadric's gradient at each point
+    dist = _median(np.abs((g * d).sum(axis=1) - K) / np.maximum(2 * np.linalg.norm(g, axis=1), 1e-12)) * s
     if not dist < within:
         return None  # the caller takes an ellipsoid only this close: its box and checks need not be worked out
     vertical = bool(abs(box.frame[:, 2]).max() > 1 - 1e-9)
@@ -199,7 +223,7 @@ def _upright_ellipsoid(centered: np.ndarray, box: _Box,
     else:
         frame = np.array([[vec[0, 0], vec[1, 0], 0.0], [vec[0, 1], vec[1, 1], 0.0], [0.0, 0.0, 1.0]])
     ext = 2 * s * np.sqrt(K / np.einsum("ij,jk,ik->i", frame, A, frame))
-    seen = spans(centered, frame)
+    seen = np.ptp(centered @ frame.T, axis=0)
     # A camera sees at least about half of a round part: a completion that more than doubles what is seen, or that
     # does not hold what is seen, is not this part's.
     if np.any(ext < seen - 0.002) or np.any(ext > 2.2 * seen + 0.002):
@@ -406,13 +430,11 @@ def follow_prior(prior: Part, part: Part) -> Part:
 
 def share_inside(points: np.ndarray, part: Part, margin: float) -> float:
     """Share of the points within ``margin`` (m) of the inside of the part's box."""
-    from rmdata.scene.kernels import share_in_box
-
-    pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if not len(pts):
         return 0.0
-    frame = np.stack([part.longitudinal, part.binormal, part.normal])
-    return share_in_box(pts, np.array(part.center), frame, np.asarray(part.size) / 2 + margin)
+    local = (pts - part.center) @ np.stack([part.longitudinal, part.binormal, part.normal]).T
+    return float(np.mean(np.all(np.abs(local) <= np.asarray(part.size) / 2 + margin, axis=1)))
 
 
 def part_from_box(name: str, points: np.ndarray, R: np.ndarray, source: str = "mesh") -> Part:

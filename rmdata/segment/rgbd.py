@@ -72,7 +72,7 @@ from rmdata.scene.fit import DegenerateCloudError, part_from_points
 from rmdata.segment.images import as_binary_mask, rgb_problems
 from rmdata.sim.parts import POINTS, POINTS_OCCLUDED, PartTracker
 from rmdata.sim.simulator import Observation, deproject
-from rmdata.sim.view import is_occluded, view_notes
+from rmdata.sim.view import Outline, is_occluded, view_notes
 
 IDENTITY_EXTRINSIC = np.hstack([np.eye(3), np.zeros((3, 1))])
 # A rotation read from a file is rounded (calibration tools print 4-6 decimals): R^T R may differ from I by ~1e-4.
@@ -443,7 +443,7 @@ def scene_from_rgbd(frame: RgbdFrame, masks: Mapping[str, np.ndarray], *, grippe
         if note.ok:
             pts = deproject(depth, keep, frame.intrinsic, frame.extrinsic)
             others = np.array([i for n, i in ids.items() if n != name], dtype=np.int32)
-            occluded = is_occluded(mask, depth, seg, others)
+            occluded = is_occluded(Outline(mask, depth, seg), others)
             try:
                 part = (tracker.from_points(name, pts, occluded) if tracker is not None else
                         part_from_points(name, pts, source=POINTS_OCCLUDED if occluded else POINTS))
@@ -454,7 +454,8 @@ def scene_from_rgbd(frame: RgbdFrame, masks: Mapping[str, np.ndarray], *, grippe
         notes.append(note)
     if tracker is not None:
         tracker.remember(parts)
-    seen = view_notes(depth, seg, {n: np.array([i]) for n, i in ids.items()}, np.zeros(0, np.int32),
+    outlines = {n: Outline(seg == i, depth, seg) for n, i in ids.items()}
+    seen = view_notes(outlines, {n: np.array([i]) for n, i in ids.items()}, np.zeros(0, np.int32),
                       np.zeros(0, np.int32))
     frame_notes = list(frame.notes)
     if frame.world_is_camera:

@@ -1,8 +1,5 @@
 """`rmdata doctor`: do the simulators' renderers work here? Says what is missing instead of a SAPIEN or MuJoCo
-traceback. Both are checked: SAPIEN (ManiSkill3) through Vulkan, MuJoCo (MetaWorld) through EGL or OSMesa. The scene
-table's compiled kernels (``rmdata.scene.kernels``: box fit, outline) are loaded first, compiled the first time on a
-machine (the setup script runs doctor), so that neither a render time here nor a collection's first episode carries
-their compilation."""
+traceback. Both are checked: SAPIEN (ManiSkill3) through Vulkan, MuJoCo (MetaWorld) through EGL or OSMesa."""
 
 from __future__ import annotations
 
@@ -30,16 +27,11 @@ def _render_once(task: str, help_text: str) -> float:
 def check_renderer() -> str:
     """Create one task of each simulator, render one frame each, and report; raises RendererError with a fix when
     either cannot. MuJoCo goes first: ManiSkill imports mujoco too, and mujoco fixes its GL backend on import."""
-    from rmdata.scene.kernels import warm
     from rmdata.sim.rendering import MUJOCO_GL_HELP, VULKAN_HELP, select_gl_backend
     from rmdata.sim.tasks import DEFAULT_TASK
 
-    t = time.perf_counter()
-    warm()
-    kernels_s = time.perf_counter() - t
     mujoco_s = _render_once(MUJOCO_TASK, MUJOCO_GL_HELP)
     backend = select_gl_backend()
     sapien_s = _render_once(DEFAULT_TASK, VULKAN_HELP)
-    return (f"scene table kernels ok: loaded in {kernels_s:.1f} s (compiled once per machine, then cached)\n"
-            f"renderer ok: MuJoCo ({backend}): {MUJOCO_TASK} created, reset and rendered in {mujoco_s:.1f} s\n"
+    return (f"renderer ok: MuJoCo ({backend}): {MUJOCO_TASK} created, reset and rendered in {mujoco_s:.1f} s\n"
             f"renderer ok: SAPIEN (Vulkan): {DEFAULT_TASK} created, reset and rendered in {sapien_s:.1f} s")

@@ -37,10 +37,6 @@ class PartTracker:
 
     def __init__(self) -> None:
         self._last: dict[str, Part] = {}
-        # The scene table's compiled kernels load at the simulator's start (~0.4 s), not in its first round.
-        from rmdata.scene.kernels import warm
-
-        warm()
 
     def reset(self) -> None:
         self._last.clear()
@@ -122,8 +118,7 @@ class ExactBoxes:
 
     def _seen(self, obs) -> tuple[str, ...]:
         parts, gripper, arm = self._view_ids()
-        return view_notes(obs.depth, obs.segmentation, parts, gripper, arm, self._held_parts(), masks=self._masks(obs),
-                          outline_of=lambda name: self._outline(obs, name))
+        return view_notes({name: self._outline(obs, name) for name in parts}, parts, gripper, arm, self._held_parts())
 
     def scene(self, obs) -> SceneInfo:
         return replace(self._scene(obs, truth=False)[0], seen=self._seen(obs))

@@ -109,12 +109,10 @@ def deproject(depth: np.ndarray, mask: np.ndarray, intrinsic: np.ndarray, extrin
     """World-frame points of the masked pixels with a depth return — the path a real RGB-D camera takes; row by row.
     ``bounds``: rows and columns (first, end) that hold every masked pixel, where the caller knows them (a part's
     ``Outline``): only that window is read. Pixel centres sit at +0.5 in the OpenCV convention."""
-    from rmdata.scene.kernels import masked_rays
-
     y0, y1, x0, x1 = bounds if bounds is not None else (0, mask.shape[0], 0, mask.shape[1])
-    # The camera-frame points less t in one compiled pass over the window (numpy's ~10 calls on the mask's pixels
-    # cost ~4 times as much), then R^T (p - t) row-wise by numpy, as before: the same points to the bit.
-    fx, fy, cx, cy = (float(v) for v in (intrinsic[0, 0], intrinsic[1, 1], intrinsic[0, 2], intrinsic[1, 2]))
-    rays = masked_rays(np.asarray(depth), np.asarray(mask), y0, y1, x0, x1, fx, fy, cx, cy,
-                       np.ascontiguousarray(extrinsic[:3, 3], dtype=np.float64))
-    return rays @ extrinsic[:3, :3]
+    d = np.asarray(depth)[y0:y1, x0:x1]
+    v, u = np.nonzero(np.asarray(mask)[y0:y1, x0:x1] & (d > 0))
+    z = d[v, u]
+    fx, fy, cx, cy = intrinsic[0, 0], intrinsic[1, 1], intrinsic[0, 2], intrinsic[1, 2]
+    cam = np.stack([(u + (x0 + 0.5 - cx)) * z / fx, (v + (y0 + 0.5 - cy)) * z / fy, z], axis=1)
+    return (cam - extrinsic[:3, 3]) @ extrinsic[:3, :3]

@@ -10,14 +10,13 @@ so the loop hands it these notes beside the image (``Conversation.seen``) and st
 frame is said: a hider must stand in front of the part by ``IN_FRONT`` (two touching parts at one depth do not
 hide each other), and cover more of its outline than the share that marks a table row as occluded.
 
-Pure numpy on pixels, the outline in one compiled pass (``rmdata.scene.kernels.outline_ring``): no simulator is
-imported here.
+Pure numpy and scipy's morphology on pixels: no simulator is imported here.
 """
 
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Iterable, Mapping
 
 import numpy as np
 
@@ -27,6 +26,7 @@ OCCLUDED_OUTLINE = 0.1
 IN_FRONT = 0.01  # m nearer to the camera than the part's own pixels beside it
 MIN_SEEN_PIXELS = 30  # fewer pixels than this: the camera sees almost none of the part
 RING = 2  # px: the outline ring examined around a part's mask
+_CROSS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)  # the 4-neighbour step
 
 
 class Outline:
@@ -36,13 +36,34 @@ class Outline:
     and the view notes ask of the same outline with other ids and margins."""
 
     def __init__(self, mask: np.ndarray, depth: np.ndarray, seg: np.ndarray, ring: int = RING) -> None:
-        # One compiled pass over the mask's neighbourhood (``outline_ring``; tests/sim/test_view.py holds it to
-        # scipy's morphology): numpy's dilation and max filter on the crop took ~0.1 ms a part, in a dozen calls.
-        from rmdata.scene.kernels import outline_ring
+        import cv2
 
-        # area: the mask's pixels; border: whether it touches one; bounds: its box (rows, then columns, end-exclusive)
-        self.n, self.ids, self.depth, self.beside, self.area, self.border, self.bounds = outline_ring(
-            np.asarray(mask, dtype=np.bool_), depth, seg, ring)
+        mask = np.asarray(mask, dtype=bool)
+        rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+        self.area = int(np.count_nonzero(mask))  # the mask's pixels
+        empty = np.zeros(0)
+        self.n, self.ids, self.depth, self.beside = 0, np.zeros(0, seg.dtype), empty, empty
+        self.border, self.bounds = False, (0, 0, 0, 0)
+        if not self.area:
+            return
+        h, w = mask.shape
+        top, bottom, left, right = int(rows[0]), int(rows[-1]), int(cols[0]), int(cols[-1])
+        self.border = top == 0 or left == 0 or bottom == h - 1 or right == w - 1  # the image's edge cuts it
+        self.bounds = (top, bottom + 1, left, right + 1)  # its box: rows, then columns, end-exclusive
+        # Only the mask's box widened by the ring and the max filter's reach is looked at: the part's neighbourhood.
+        m = 2 * ring + 1
+        win = np.s_[max(0, top - m):min(h, bottom + m + 1), max(0, left - m):min(w, right + m + 1)]
+        mask, depth, seg = mask[win], np.asarray(depth)[win], np.asarray(seg)[win]
+        # The ring: pixels within ``ring`` 4-neighbour steps of the mask (city-block distance), outside it. OpenCV's
+        # morphology: scipy.ndimage's gives the same pixels (tests/sim/test_view.py) in twice the time.
+        grown = cv2.dilate(mask.view(np.uint8), _CROSS, iterations=ring, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        ring_px = grown.view(bool) & ~mask
+        self.n = int(np.count_nonzero(ring_px))
+        # At those with a depth return: the farthest of the part's own pixels within ``ring`` in x and y.
+        beside = cv2.dilate(np.where(mask, depth, 0.0), np.ones((m, m), np.uint8), borderType=cv2.BORDER_CONSTANT,
+                            borderValue=0)
+        at = ring_px & (depth > 0)
+        self.ids, self.depth, self.beside = seg[at], depth[at], beside[at]
 
     def cover(self, groups: Mapping[str, np.ndarray], in_front: float = IN_FRONT) -> dict[str, float]:
         """Per group of segmentation ids, the share of the outline it covers at least ``in_front`` nearer to the
@@ -71,12 +92,10 @@ def outline_cover(mask: np.ndarray, depth: np.ndarray, seg: np.ndarray, groups: 
     return Outline(mask, depth, seg, ring).cover(groups, in_front)
 
 
-def occluded_outline(mask: np.ndarray, depth: np.ndarray, seg: np.ndarray, occluder_ids, ring: int = RING,
-                     outline: Outline | None = None) -> float:
+def occluded_outline(mask: np.ndarray, depth: np.ndarray, seg: np.ndarray, occluder_ids, ring: int = RING) -> float:
     """Fraction of a part's outline covered by an occluder *in front of* the part: nearer to the camera than the
-    part's own pixels next to it (an arm behind the part does not count). ``outline``: the mask's, if at hand."""
-    outline = outline if outline is not None else Outline(mask, depth, seg, ring)
-    return outline.cover({"occluder": np.asarray(occluder_ids)}, in_front=0.0)["occluder"]
+    part's own pixels next to it (an arm behind the part does not count)."""
+    return Outline(mask, depth, seg, ring).cover({"occluder": np.asarray(occluder_ids)}, in_front=0.0)["occluder"]
 
 
 def touches_border(mask: np.ndarray) -> bool:
@@ -84,10 +103,10 @@ def touches_border(mask: np.ndarray) -> bool:
     return bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
 
 
-def is_occluded(mask: np.ndarray, depth: np.ndarray, seg: np.ndarray, occluder_ids,
-                outline: Outline | None = None) -> bool:
-    outline = outline if outline is not None else Outline(mask, depth, seg)
-    return outline.border or occluded_outline(mask, depth, seg, occluder_ids, outline=outline) > OCCLUDED_OUTLINE
+def is_occluded(outline: Outline, occluder_ids) -> bool:
+    """The part's table row is a rougher estimate: the image's border cuts it, or occluders in front of it cover
+    more than ``OCCLUDED_OUTLINE`` of its outline."""
+    return outline.border or outline.cover({"o": np.asarray(occluder_ids)}, in_front=0.0)["o"] > OCCLUDED_OUTLINE
 
 
 def _same_object(a: str, b: str) -> bool:
@@ -95,26 +114,22 @@ def _same_object(a: str, b: str) -> bool:
     return a.split()[0] == b.split()[0]
 
 
-def view_notes(depth: np.ndarray, seg: np.ndarray, parts: Mapping[str, np.ndarray], gripper_ids: np.ndarray,
-               arm_ids: np.ndarray, held: Iterable[str] = (),
-               masks: Mapping[str, np.ndarray] | None = None,
-               outline_of: Callable[[str], Outline] | None = None) -> tuple[str, ...]:
+def view_notes(outlines: Mapping[str, Outline], parts: Mapping[str, np.ndarray], gripper_ids: np.ndarray,
+               arm_ids: np.ndarray, held: Iterable[str] = ()) -> tuple[str, ...]:
     """What the frame shows of each part beyond its table row, as clauses ("the gripper hides part of the carrot").
 
-    ``parts`` maps a part name to its segmentation ids, ``gripper_ids`` and ``arm_ids`` the robot's (the hand and
-    fingers, the rest of the arm); ``held`` names the parts the fingers hold (from the simulator's contacts);
-    ``masks``, each part's pixels where the caller has them already (else they come from ``parts``' ids);
-    ``outline_of``, a part's ``Outline`` (of those masks) where the caller keeps them."""
+    ``outlines`` holds each part's ``Outline`` in the frame, ``parts`` its segmentation ids, in the same order;
+    ``gripper_ids`` and ``arm_ids`` the robot's (the hand and fingers, the rest of the arm); ``held`` names the parts
+    the fingers hold (from the simulator's contacts)."""
     held = set(held)
     notes = []
     # Each group's ids as a set once, not once per part that asks of it.
     id_sets = {name: _id_set(ids) for name, ids in parts.items()}
     robot = {"the gripper": _id_set(gripper_ids), "the robot arm": _id_set(arm_ids)}
-    for name, ids in parts.items():
+    for name in parts:
         if name in held:
             notes.append(f"the {name} is held between the gripper's fingers")
-        mask = masks[name] if masks is not None else np.isin(seg, ids)
-        outline = outline_of(name) if outline_of is not None else Outline(mask, depth, seg)
+        outline = outlines[name]
         if outline.area < MIN_SEEN_PIXELS:
             notes.append(f"the camera sees almost none of the {name}")
             continue

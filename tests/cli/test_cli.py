@@ -160,7 +160,6 @@ def test_doctor_checks_both_renderers():
     assert p.returncode == 0, (p.stdout, p.stderr)
     assert "MuJoCo" in p.stdout and "mw_close_drawer" in p.stdout
     assert "SAPIEN" in p.stdout and "stack_cube" in p.stdout
-    assert "scene table kernels ok" in p.stdout
 
 
 @pytest.mark.sim

@@ -1,6 +1,6 @@
 """Box fits of whole clouds (part_from_points): boxes, cylinders, the sign convention and degenerate input. What a
-camera sees of a part (partial views, round parts) and the tracking across rounds are in test_axes_views.py, the
-rotation formula and the frame/quaternion/Euler helpers in test_rotations.py, the per-simulator tracker in
+camera sees of a part (partial views, round parts) and the tracking across rounds are in test_fit_views.py, the
+rotation formula and the frame/quaternion/Euler helpers in test_pose.py, the per-simulator tracker in
 tests/sim/test_parts.py.
 
 Expected values come from the construction of each synthetic cloud (a box or cylinder built in its own frame, then

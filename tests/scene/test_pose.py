@@ -1,4 +1,4 @@
-"""The paper's rotation formula (rotation_from_axes) and the frame/quaternion/Euler helpers of rmdata.scene.fit.
+"""The paper's rotation formula (rotation_from_axes) and the frame/quaternion/Euler helpers of rmdata.scene.pose.
 
 Expected values come from constructions independent of the code under test (scipy Rotations with fixed seeds, the
 elementary rotations built by hand, ManiSkill's own conversions).

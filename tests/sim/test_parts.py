@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 from rmdata.records import Part
 from rmdata.scene.fit import part_from_points
 from rmdata.sim.parts import POINTS_OCCLUDED, PartTracker
-from rmdata.sim.view import is_occluded, touches_border
+from rmdata.sim.view import Outline, is_occluded, touches_border
 
 CUBE = 0.04
 
@@ -73,6 +73,6 @@ def test_a_part_cut_by_the_image_border_counts_as_occluded():
     depth = np.ones((40, 40))
     seg = np.zeros((40, 40), dtype=np.int32)
     mask[10:20, 10:20] = True
-    assert not touches_border(mask) and not is_occluded(mask, depth, seg, [7])
+    assert not touches_border(mask) and not is_occluded(Outline(mask, depth, seg), [7])
     mask[10:20, 0:5] = True
-    assert touches_border(mask) and is_occluded(mask, depth, seg, [7])
+    assert touches_border(mask) and is_occluded(Outline(mask, depth, seg), [7])

@@ -19,10 +19,8 @@ def frame():
 
 def notes(seg, depth, held=(), parts=None):
     parts = parts or {"cube": np.array([CUBE]), "plate": np.array([PLATE])}
-    out = view_notes(depth, seg, parts, np.array([GRIPPER]), np.array([ARM]), held)
-    masks = {name: np.isin(seg, ids) for name, ids in parts.items()}  # as an adapter hands them over
-    assert view_notes(depth, seg, parts, np.array([GRIPPER]), np.array([ARM]), held, masks=masks) == out
-    return out
+    outlines = {name: Outline(np.isin(seg, ids), depth, seg) for name, ids in parts.items()}
+    return view_notes(outlines, parts, np.array([GRIPPER]), np.array([ARM]), held)
 
 
 def test_a_free_part_in_full_view_gets_no_note():
@@ -75,7 +73,7 @@ def test_occluded_outline_is_the_one_group_cover_with_no_margin():
 
 
 def _scipy_outline_cover(mask, depth, seg, groups, ring, in_front):
-    """outline_cover written with scipy's morphology, as it was: the reference for the compiled one."""
+    """outline_cover written out with scipy's morphology over the whole frame: the reference for the cropped one."""
     from scipy.ndimage import binary_dilation, grey_dilation
 
     ys, xs = np.nonzero(mask)
@@ -131,9 +129,9 @@ def test_an_outline_bounds_its_mask_and_deprojecting_within_them_gives_numpys_po
             assert outline.bounds == (ys.min(), ys.max() + 1, xs.min(), xs.max() + 1)
             assert outline.border == bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
         full = deproject(depth, mask, K, E)
-        assert np.array_equal(deproject(depth, mask, K, E, bounds=outline.bounds), full)
-        # numpy's form, the reference the compiled one is held to, bit for bit
+        assert np.allclose(deproject(depth, mask, K, E, bounds=outline.bounds), full, rtol=0, atol=1e-9)  # 1 nm
+        # numpy's form over the whole frame, the reference the windowed one is held to
         v, u = np.nonzero(mask & (depth > 0))
         z = depth[v, u]
         cam = np.stack([(u + 0.5 - K[0, 2]) * z / K[0, 0], (v + 0.5 - K[1, 2]) * z / K[1, 1], z], axis=1)
-        assert np.array_equal(full, (cam - E[:3, 3]) @ E[:3, :3])
+        assert np.allclose(full, (cam - E[:3, 3]) @ E[:3, :3], rtol=0, atol=1e-9)

@@ -336,7 +336,7 @@ class MetaWorldSim(ExactBoxes):
         try:
             if len(pts) < MIN_VISIBLE_POINTS:
                 raise DegenerateCloudError(f"{len(pts)} visible points")
-            occluded = is_occluded(mask, obs.depth, obs.segmentation, self._occluders[name], outline=outline)
+            occluded = is_occluded(outline, self._occluders[name])
             return self._tracker.from_points(name, pts, occluded)
         except DegenerateCloudError:
             # Hidden (by the gripper holding it, or the arm): the exact box keeps the table complete.
