@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from rmdata.cli.flags import add_flags, from_namespace
 from rmdata.cli.help import AUDIT_HELP, EVAL_HELP, EXPORT_HELP
 from rmdata.cli.segment import add_scene_parser, add_segment_parsers
 from rmdata.cli.train import add_train_parsers
@@ -27,22 +28,8 @@ def _collect(args: argparse.Namespace) -> int:
     from rmdata.collect.collector import run_collect
     from rmdata.collect.config import CollectConfig
     from rmdata.collect.summary import format_summary
-    from rmdata.collect.teachers.openai import parse_teacher_options
 
-    cfg = CollectConfig(task=args.task, episodes=args.episodes, out=Path(args.out), teacher=args.teacher,
-                        teacher_url=args.teacher_url, teacher_model=args.teacher_model,
-                        teacher_options=parse_teacher_options(args.teacher_option),
-                        annotator=args.annotator, hints=Path(args.hints) if args.hints else None,
-                        seed=args.seed, max_rounds=args.max_rounds,
-                        keep_failed=args.keep_failed, teacher_noise=args.teacher_noise,
-                        scene_source=args.scene_source, image_size=args.image_size, image_format=args.image_format,
-                        view=args.view, variant=args.variant,
-                        progress=not args.no_progress, workers=args.workers, live_view=args.live_view,
-                        representation=args.representation, end_on_parse_error=args.end_on_parse_error,
-                        executor=args.executor, ray_address=args.ray_address, ray_num_cpus=args.ray_cpus_per_actor,
-                        transfer=args.transfer)
-    summary = run_collect(cfg)
-    print(format_summary(summary))
+    print(format_summary(run_collect(from_namespace(CollectConfig, args))))
     return EXIT_OK
 
 
@@ -61,15 +48,9 @@ def _eval(args: argparse.Namespace) -> int:
         print(f"rmdata eval: unexpected arguments {' '.join(args.runs)} (did you mean `rmdata eval report`?)",
               file=sys.stderr)
         return EXIT_USAGE
-    from rmdata.collect.teachers.openai import parse_teacher_options
     from rmdata.train.eval import EvalConfig, run_eval
 
-    cfg = EvalConfig(out=Path(args.out or "eval"), policy=args.policy, policy_url=args.policy_url,
-                     policy_model=args.policy_model, policy_options=parse_teacher_options(args.policy_option),
-                     tasks=args.tasks, episodes=args.episodes,
-                     views=tuple(v for v in (args.view or "").split(",") if v), seed=args.seed,
-                     max_rounds=args.max_rounds, workers=args.workers, representation=args.representation,
-                     image_size=args.image_size, progress=not args.no_progress)
+    cfg = from_namespace(EvalConfig, args)
     results = run_eval(cfg)
     files = write_report([cfg.out], cfg.out, paper=args.paper)
     print(files.text, end="")
@@ -287,8 +268,8 @@ def _doctor(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from rmdata.collect.config import CollectConfig
+    from rmdata.train.eval import EvalConfig
 
-    d = CollectConfig()
     p = argparse.ArgumentParser(prog="rmdata", description=(
         "Produce, store and serve ReasonManip multi-round manipulation dialogues. A teacher model answers each round "
         "with the next gripper goal pose; an annotator hints; only successful episodes are kept, as MCAP files."))
@@ -298,63 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("collect", help="run teacher + annotator in the simulator and keep successful episodes",
                        description="Collect episodes. Successful ones go to OUT/<id>.mcap; a rerun into the same OUT "
                                    "resumes with new ids and skips seeds already collected for the task.")
-    c.add_argument("--task", default=d.task, help=f"task name (see `rmdata tasks`; default {d.task})")
-    c.add_argument("--episodes", type=int, default=d.episodes, help="episodes to attempt (default %(default)s)")
-    c.add_argument("--out", default=str(d.out), help="dataset folder (default %(default)s)")
-    c.add_argument("--teacher", default=d.teacher,
-                   help="teacher: scripted (default), openai (an OpenAI-compatible server: vLLM, SGLang, LMDeploy, "
-                        "hosted APIs; the API key is read from $RMDATA_API_KEY, else $OPENAI_API_KEY) or hf (a local "
-                        "Qwen2.5-VL checkpoint folder run with transformers; needs the `hf` extra)")
-    c.add_argument("--teacher-url", default=None, help="openai: server base URL with /v1, e.g. http://127.0.0.1:8000/v1")
-    c.add_argument("--teacher-model", default=None,
-                   help="openai: the model name the server serves; hf: the checkpoint folder (PATH, never downloaded)")
-    c.add_argument("--teacher-option", action="append", default=[], metavar="KEY=VALUE",
-                   help="openai, repeatable: temperature, top_p, max_tokens, timeout, max_retries, image_max_side, "
-                        "send_seed...; other keys go into the request body (top_k=20); hf: device (auto|cpu|cuda), "
-                        "dtype, max_new_tokens, do_sample, temperature, top_p, top_k, image_max_side; values are "
-                        "JSON, else text")
-    c.add_argument("--annotator", default=d.annotator,
-                   help="annotator: scripted (default), replay (hints from --hints FILE), terminal (you: each round "
-                        "is shown here and you type a hint or a /command; /help lists them) or none")
-    c.add_argument("--live-view", type=int, nargs="?", const=8765, default=None, metavar="PORT",
-                   help="terminal annotator: also show each round live in Foxglove (image, parts, gripper) over a "
-                        "WebSocket on 127.0.0.1:PORT (default 8765)")
-    c.add_argument("--hints", default=None, metavar="FILE",
-                   help="replay: hints per round, a .txt (one per line, blank = none) or .json (list, or "
-                        "{\"default\": [...], \"by_seed\": {\"3\": [...]}})")
-    c.add_argument("--seed", type=int, default=d.seed, help="first reset seed; episode i uses seed+i (default 0)")
-    c.add_argument("--max-rounds", type=int, default=d.max_rounds,
-                   help="round budget per episode (default %(default)s)")
-    c.add_argument("--keep-failed", action="store_true", help="keep failed episodes too, under OUT/failed/")
-    c.add_argument("--executor", choices=("local", "ray"), default=d.executor,
-                   help="where the --workers run: local processes (default), or Ray actors on the cluster at "
-                        "--ray-address / $RAY_ADDRESS (without one, a local Ray instance for the run)")
-    c.add_argument("--ray-address", default=None, help="ray: the cluster to join (e.g. ray://head:10001 or auto)")
-    c.add_argument("--ray-cpus-per-actor", type=float, default=d.ray_num_cpus,
-                   help="ray: CPUs reserved per actor (default %(default)s: one simulator per core)")
-    c.add_argument("--transfer", action="store_true",
-                   help="ray: actors send each finished episode back and this machine writes it (no shared "
-                        "filesystem); default: actors write into OUT, which every node must see")
-    c.add_argument("--end-on-parse-error", action="store_true",
-                   help="an answer whose ACTION does not parse ends the episode as failed (default: the next round "
-                        "tells the teacher why)")
-    c.add_argument("--teacher-noise", type=float, default=d.teacher_noise,
-                   help="probability per round that the scripted teacher errs (too low, off in y, wrong axis)")
-    c.add_argument("--scene-source", choices=("points", "mesh"), default=d.scene_source,
-                   help="points: PCA of the segmented depth cloud, as a real camera (default); mesh: exact boxes")
-    c.add_argument("--view", default=None, help="camera view (see `rmdata tasks`; default: the task's first)")
-    c.add_argument("--variant", default=None,
-                   help="scene variant: procedural (default, offline) or simpler (needs the SIMPLER assets)")
-    c.add_argument("--image-size", type=int, default=d.image_size, help="camera resolution (default %(default)s)")
-    c.add_argument("--image-format", choices=("jpeg", "png"), default=d.image_format, help="stored frame format")
-    c.add_argument("--workers", type=int, default=d.workers,
-                   help="episodes collected at once, each in its own process (default %(default)s); with a remote "
-                        "teacher its latency overlaps across them; more workers than cores take turns at the CPU "
-                        "work, one per core, while the others wait for their replies")
-    c.add_argument("--representation", choices=("axis", "euler"), default=d.representation,
-                   help="how orientations appear in the prompts and ACTIONs: axis (the paper's, default) or euler "
-                        "(roll, pitch, yaw in degrees: its Table-4 ablation; the scripted teacher reasons in angles)")
-    c.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_flags(c, CollectConfig)
     c.set_defaults(func=_collect)
 
     ev = sub.add_parser("eval", help="evaluate a policy on the paper's tasks (success with 95 %% intervals, Table "
@@ -362,30 +287,8 @@ def build_parser() -> argparse.ArgumentParser:
                         formatter_class=argparse.RawDescriptionHelpFormatter, description=EVAL_HELP)
     ev.add_argument("action", nargs="?", choices=("report",), help="report: tabulate the run folders given")
     ev.add_argument("runs", nargs="*", metavar="RUN", help="report: run folders, one row each")
-    ev.add_argument("--policy", choices=("scripted", "openai", "hf"), default="scripted",
-                    help="who answers: scripted (the geometric oracle), openai (an OpenAI-compatible server), hf "
-                         "(a local checkpoint)")
-    ev.add_argument("--policy-url", default=None, help="openai: the server's base URL with its /v1")
-    ev.add_argument("--policy-model", default=None, help="openai: the served model; hf: the checkpoint folder")
-    ev.add_argument("--policy-option", action="append", default=[], metavar="KEY=VALUE",
-                    help="repeatable; as collect's --teacher-option (temperature=0, max_tokens=1024, ...)")
-    ev.add_argument("--tasks", default="simpler",
-                    help="comma-separated task names, or simpler (the seven of Table 1), metaworld (the four of "
-                         "Table 2), all (default %(default)s)")
-    ev.add_argument("--episodes", type=int, default=50, help="episodes per task and view (default %(default)s)")
-    ev.add_argument("--view", default=None, help="camera views, comma-separated (MetaWorld: 1,2); tasks without "
-                                                 "them run their own")
-    ev.add_argument("--seed", type=int, default=0, help="first reset seed of every task (default 0)")
-    ev.add_argument("--max-rounds", type=int, default=15, help="round budget per episode (default %(default)s)")
-    ev.add_argument("--workers", type=int, default=1, help="episodes at once, each in its own process")
-    ev.add_argument("--representation", choices=("axis", "euler"), default="axis",
-                    help="how orientations appear in the prompt and the ACTION: axis (the paper's, default) or euler "
-                         "(roll, pitch, yaw: its Table-4 ablation; the scripted policy answers in it too)")
-    ev.add_argument("--image-size", type=int, default=256, help="camera resolution (default %(default)s)")
-    ev.add_argument("--out", default=None, help="the run folder (default ./eval); report: where the tables go "
-                                                "(default: the first run)")
+    add_flags(ev, EvalConfig)  # --out unset: `eval report` writes beside the first run
     ev.add_argument("--paper", action="store_true", help="also show the paper's own rows, labelled as quoted")
-    ev.add_argument("--no-progress", action="store_true", help="no progress bar")
     ev.set_defaults(func=_eval)
 
     rp = sub.add_parser("replay", help="run a recorded episode's goals again: --check that every round's scene and "

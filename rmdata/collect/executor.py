@@ -14,16 +14,14 @@ import signal
 import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
-from pathlib import Path
 from typing import Protocol
 
 from rmdata.collect.annotators.base import Annotator, EpisodeDropped
-from rmdata.collect.config import CollectConfig, build_annotator, build_simulator, build_teacher, check_writable
+from rmdata.collect.config import CollectConfig, CollectPlan, as_plan
 from rmdata.collect.cpu_slots import CpuSlot
 from rmdata.collect.episode import TIMING_KEYS, run_episode
 from rmdata.collect.summary import CollectSummary, SeedResult
 from rmdata.collect.teachers.base import Teacher
-from rmdata.dialogue.representation import get_representation
 from rmdata.sim.simulator import Simulator
 
 
@@ -67,36 +65,35 @@ def interrupts_deferred():
 class InProcessExecutor:
     """One simulator, teacher and annotator in this process, kept warm across seeds, which run one after another.
 
-    The seams may be passed in (tests, benchmarks); those built here from ``cfg`` are closed by ``close``.
+    ``plan``: the checked run (``CollectPlan``; a config is checked here). The seams may be passed in (tests,
+    benchmarks); those built here from the plan are closed by ``close``.
     ``wrap_sim`` is applied to the simulator built here (instrumentation, fault injection). ``recheck_store``: look
     at the dataset again before each seed (a pool worker's guard against another collector writing into the same
     folder meanwhile). ``cpu_slot``: a pool worker's share of the cores, held except while the teacher is asked.
     """
 
-    def __init__(self, cfg: CollectConfig, *, sim: Simulator | None = None, teacher: Teacher | None = None,
-                 annotator: Annotator | None = None, cpu_slot: CpuSlot | None = None,
+    def __init__(self, plan: CollectPlan | CollectConfig, *, sim: Simulator | None = None,
+                 teacher: Teacher | None = None, annotator: Annotator | None = None, cpu_slot: CpuSlot | None = None,
                  wrap_sim: Callable | None = None, recheck_store: bool = False):
-        self.cfg, self.cpu_slot, self.wrap_sim, self.recheck_store = cfg, cpu_slot, wrap_sim, recheck_store
+        self.plan = as_plan(plan)
+        self.cfg, self.out = self.plan.cfg, self.plan.out
+        self.cpu_slot, self.wrap_sim, self.recheck_store = cpu_slot, wrap_sim, recheck_store
         self.sim, self.teacher, self.annotator = sim, teacher, annotator
         self._own = {"sim": sim is None, "teacher": teacher is None, "annotator": annotator is None}
-        self.out = Path(cfg.out)
-        self.main_part = None
+        self.main_part = self.plan.main_part
         self._opened = False
 
     def open(self) -> InProcessExecutor:
-        """Build the seams cfg describes and were not passed in: teacher first (a wrong option fails in a second, not
-        after a renderer start), then the annotator (the terminal one checks for a terminal), then the simulator."""
-        from rmdata.sim.tasks import get_task
-
+        """Build the seams the plan describes and were not passed in: teacher first (a wrong option fails in a second,
+        not after a renderer start), then the annotator (the terminal one checks for a terminal), then the simulator.
+        Nothing is checked again: the plan was."""
         self._opened = True
-        check_writable(self.out)
-        self.main_part = get_task(self.cfg.task).parts_for(self.cfg.variant)[0]
         if self.teacher is None:
-            self.teacher = build_teacher(self.cfg)
+            self.teacher = self.plan.teacher()
         if self.annotator is None:
-            self.annotator = build_annotator(self.cfg)
+            self.annotator = self.plan.annotator()
         if self.sim is None:
-            sim = build_simulator(self.cfg)
+            sim = self.plan.simulator()
             self.sim = self.wrap_sim(sim) if self.wrap_sim is not None else sim
         return self
 
@@ -122,7 +119,7 @@ class InProcessExecutor:
             try:
                 ep = run_episode(self.sim, self.teacher, self.annotator, seed=seed, max_rounds=cfg.max_rounds,
                                  episode_id=episode_id, image_format=cfg.image_format, main_part=self.main_part,
-                                 cpu_slot=self.cpu_slot, representation=get_representation(cfg.representation),
+                                 cpu_slot=self.cpu_slot, representation=self.plan.representation,
                                  end_on_parse_error=cfg.end_on_parse_error)
             except EpisodeDropped as e:  # the person's /skip (next seed, not counted) or /quit
                 return SeedResult(seed, dropped=e.command)

@@ -36,12 +36,12 @@ import time
 import traceback
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from multiprocessing.connection import wait
 from typing import Any
 
 from rmdata import errors
-from rmdata.collect.config import CollectConfig
+from rmdata.collect.config import CollectConfig, CollectPlan, as_plan
 from rmdata.collect.cpu_slots import CpuSlot, available_cores, free_slot
 from rmdata.collect.executor import InProcessExecutor
 from rmdata.collect.summary import CollectSummary, SeedResult
@@ -83,8 +83,9 @@ def _rebuild(kind: str, message: str) -> RmdataError:
     return RmdataError(f"{kind}: {message}")
 
 
-def _worker(cfg: CollectConfig, conn, wrap_sim: Callable | None, slots: Any = None, held: Any = None) -> None:
-    """A worker process's main: build the seams once, then collect one seed at a time until told to stop.
+def _worker(plan: CollectPlan, conn, wrap_sim: Callable | None, slots: Any = None, held: Any = None) -> None:
+    """A worker process's main: build the seams of the parent's checked plan once, then collect one seed at a time
+    until told to stop.
 
     ``slots``/``held``: the shared CPU slots and this worker's "I hold one" byte, when there are more workers than
     cores; an episode runs holding a slot except while it waits for the teacher.
@@ -95,7 +96,7 @@ def _worker(cfg: CollectConfig, conn, wrap_sim: Callable | None, slots: Any = No
     signal.signal(signal.SIGHUP, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _on_sigterm)
     cpu_slot = CpuSlot(slots, held) if slots is not None else None
-    executor = InProcessExecutor(cfg, cpu_slot=cpu_slot, wrap_sim=wrap_sim, recheck_store=True)
+    executor = InProcessExecutor(plan, cpu_slot=cpu_slot, wrap_sim=wrap_sim, recheck_store=True)
     try:
         try:
             executor.open()
@@ -165,22 +166,22 @@ class _Worker:
 class _Pool:
     """The worker processes and their start-up errors; the event loop lives in ProcessPoolExecutor.run."""
 
-    def __init__(self, cfg: CollectConfig, wrap_sim: Callable | None):
-        self.cfg, self.wrap_sim = cfg, wrap_sim
+    def __init__(self, plan: CollectPlan, wrap_sim: Callable | None):
+        self.plan, self.wrap_sim = plan, wrap_sim
         self.ctx = mp.get_context("spawn")  # fork would copy the parent's threads, GL and CUDA state
         self.workers: dict[int, _Worker] = {}
         self.start_errors: list[RmdataError] = []
         self.ever_ready = False
         cores = available_cores()
         # More workers than cores: one CPU slot per core (why: rmdata.collect.cpu_slots). Fewer: no slot ever waits.
-        self.n_slots = cores if cfg.workers > cores else 0
+        self.n_slots = cores if plan.cfg.workers > cores else 0
         self.slots = self.ctx.Semaphore(cores) if self.n_slots else None
 
     def start(self) -> _Worker:
         wid = len(self.workers)
         parent_end, child_end = self.ctx.Pipe(duplex=True)
         held = self.ctx.RawValue("b", 0) if self.slots is not None else None
-        proc = self.ctx.Process(target=_worker, args=(self.cfg, child_end, self.wrap_sim, self.slots, held),
+        proc = self.ctx.Process(target=_worker, args=(self.plan, child_end, self.wrap_sim, self.slots, held),
                                 name=f"rmdata-worker-{wid}")  # not daemonic: a simulator may start children
         with _sigint_ignored():  # inherited across fork+exec: the child never sees Ctrl-C, not even while it imports
             proc.start()
@@ -264,10 +265,12 @@ class ProcessPoolExecutor:
     A run cut short (an exception, Ctrl-C) still closes the pool.
     """
 
-    def __init__(self, cfg: CollectConfig, *, wrap_sim: Callable | None = None, persistent: bool = False):
-        self.n_workers = max(1, min(cfg.workers, cfg.episodes))  # never more workers than seeds
+    def __init__(self, plan: CollectPlan | CollectConfig, *, wrap_sim: Callable | None = None,
+                 persistent: bool = False):
+        plan = as_plan(plan)  # a config (older callers) is checked here, once
+        self.n_workers = max(1, min(plan.cfg.workers, plan.cfg.episodes))  # never more workers than seeds
         self.persistent = persistent
-        self.pool = _Pool(replace(cfg, workers=self.n_workers), wrap_sim)
+        self.pool = _Pool(plan.derive(workers=self.n_workers), wrap_sim)
         self.errors: list[str] = []  # what no seed's result says: deaths between episodes, seeds left over
         self.restarts = 0
         self.startup_seconds = self.collect_seconds = 0.0

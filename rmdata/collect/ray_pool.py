@@ -31,7 +31,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from rmdata.collect.config import CollectConfig
+from rmdata.collect.config import CollectConfig, CollectPlan, as_plan, check_writable
 from rmdata.collect.cpu_slots import CpuSlot, available_cores
 from rmdata.collect.executor import InProcessExecutor
 from rmdata.collect.summary import CollectSummary, SeedResult
@@ -99,14 +99,18 @@ class _Held:
 class _Worker:
     """The actor's body (wrapped with ``ray.remote`` at run time, so that importing this module needs no Ray)."""
 
-    def __init__(self, cfg: CollectConfig, transfer: bool, slots: Any = None, wid: int = 0):
+    def __init__(self, plan: CollectPlan, transfer: bool, slots: Any = None, wid: int = 0):
         self.transfer = transfer
         self.tmp = Path(tempfile.mkdtemp(prefix="rmdata-ray-")) if transfer else None
         if transfer:
-            cfg = replace(cfg, out=self.tmp)
+            plan = plan.derive(out=self.tmp)
+        else:
+            # The one check made again: the driver found OUT writable on its machine, an actor's node must too (a
+            # shared filesystem); here a start-up error, else every seed of this actor would be lost writing.
+            check_writable(plan.out)
         self.cpu_slot = CpuSlot(_SlotClient(slots, wid), _Held()) if slots is not None else None
         # Transfer: the actor's folder is private, so there is nobody else's episode to look for.
-        self.executor = InProcessExecutor(cfg, recheck_store=not transfer, cpu_slot=self.cpu_slot)
+        self.executor = InProcessExecutor(plan, recheck_store=not transfer, cpu_slot=self.cpu_slot)
         self.executor.open()
 
     def ready(self) -> int:
@@ -172,12 +176,16 @@ class RaySummary(CollectSummary):
 
 
 class RayExecutor:
-    """``cfg.workers`` actors (see the module docstring); the Executor protocol of ``run_collect``."""
+    """``cfg.workers`` actors (see the module docstring); the Executor protocol of ``run_collect``. ``address``,
+    ``num_cpus`` and ``transfer`` default to the config's ``ray_address``, ``ray_num_cpus`` and ``transfer``."""
 
-    def __init__(self, cfg: CollectConfig, *, address: str | None = None, num_cpus: float = 1.0,
-                 transfer: bool = False):
-        self.cfg, self.transfer, self.num_cpus = cfg, transfer, float(num_cpus)
-        self.address = address or os.environ.get("RAY_ADDRESS") or None
+    def __init__(self, plan: CollectPlan | CollectConfig, *, address: str | None = None,
+                 num_cpus: float | None = None, transfer: bool | None = None):
+        self.plan = plan = as_plan(plan)  # a config (older callers) is checked here, once
+        cfg = plan.cfg
+        self.transfer = cfg.transfer if transfer is None else transfer
+        self.num_cpus = float(cfg.ray_num_cpus if num_cpus is None else num_cpus)
+        self.address = address or cfg.ray_address or os.environ.get("RAY_ADDRESS") or None
         self.n_actors = max(1, min(cfg.workers, cfg.episodes))
         self.actors: list[_Actor] = []
         self.errors: list[str] = []
@@ -221,7 +229,7 @@ class RayExecutor:
         if single and self.n_actors > cores:  # more actors than this machine's cores: CPU slots, one per core
             self.slots = ray.remote(num_cpus=0)(_Slots).remote(cores)
             self.n_slots = cores
-        self.actors = [_Actor(remote.remote(self.cfg, self.transfer, self.slots, i), wid=i)
+        self.actors = [_Actor(remote.remote(self.plan, self.transfer, self.slots, i), wid=i)
                        for i in range(self.n_actors)]
         ready, failures = [], []
         pings = {a.handle.ready.remote(): a for a in self.actors}
@@ -295,7 +303,7 @@ class RayExecutor:
                         continue
                     a.done += 1
                     if data is not None:
-                        res.path = _write_transferred(Path(self.cfg.out), data, sub)
+                        res.path = _write_transferred(self.plan.out, data, sub)
                     t_last = time.perf_counter()
                     yield res
             left = list(again) + ([] if exhausted else list(source))

@@ -19,15 +19,23 @@ import io
 import json
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
-from rmdata.collect.collector import run_collect
-from rmdata.collect.config import CollectConfig
-from rmdata.dialogue.representation import get_representation
+from rmdata.collect.config import (
+    OWN_FLAG_OPTIONS,
+    CollectConfig,
+    RepresentationName,
+    SceneSource,
+    TeacherName,
+    field_problems,
+    opt,
+    raise_problems,
+    refusal,
+)
 from rmdata.errors import ConfigError, EpisodeFormatError
-from rmdata.format import store
 from rmdata.format.durable import write_text_atomic
 from rmdata.sim.maniskill.tasks import SUITE_TASKS
 from rmdata.sim.metaworld.tasks import MW_TASKS
@@ -38,29 +46,45 @@ RESULTS_JSON, RESULTS_CSV, EPISODES_DIR = "results.json", "results.csv", "episod
 # What --tasks accepts besides names: the paper's two suites (its Tables 1 and 2) and everything.
 TASK_GROUPS: dict[str, tuple[str, ...]] = {"simpler": tuple(SUITE_TASKS), "metaworld": tuple(MW_TASKS),
                                            "all": tuple(TASKS)}
-POLICIES = ("scripted", "openai", "hf")
 Z95 = 1.959963984540054  # the standard normal's 97.5 % quantile
 
 
 @dataclass
 class EvalConfig:
-    """Options of ``rmdata eval``; each field maps 1:1 onto a command-line flag."""
+    """Options of ``rmdata eval``; each field is one command-line flag."""
 
-    out: Path = Path("eval")  # the run folder; a rerun into it resumes
-    policy: str = "scripted"  # scripted (the geometric oracle) | openai (an OpenAI-compatible server) | hf (local)
-    policy_url: str | None = None  # openai: the server's base URL with its /v1
-    policy_model: str | None = None  # openai: the served model; hf: the checkpoint folder
-    policy_options: dict = field(default_factory=dict)  # as collect's --teacher-option (temperature=0, ...)
-    tasks: str = "simpler"  # comma-separated task names, or simpler | metaworld | all
-    episodes: int = 50  # episodes per cell (the paper: 50 per SIMPLER task, 30 per MetaWorld task)
-    views: tuple[str, ...] = ()  # camera views of the tasks that have them (MetaWorld: 1, 2); () = each task's first
-    seed: int = 0  # first reset seed of every cell
-    max_rounds: int = 15  # round budget per episode
-    workers: int = 1  # episodes at once, each in its own process
-    representation: str = "axis"  # how orientations appear in the prompt and the ACTION
-    image_size: int = 256
-    scene_source: str = "points"
-    progress: bool = True
+    out: Path = opt(Path("eval"), unset=True, help="the run folder, a rerun into it resumes (default %(default)s); "
+        "report: where the tables go (default: the first run)")
+    policy: TeacherName = opt("scripted", help="who answers: scripted (the geometric oracle), openai (an "
+        "OpenAI-compatible server), hf (a local checkpoint)")
+    policy_url: str | None = opt(None, help="openai: the server's base URL with its /v1")
+    policy_model: str | None = opt(None, help="openai: the served model; hf: the checkpoint folder")
+    policy_options: dict[str, Any] = opt(factory=dict, flag="--policy-option", help="repeatable; as collect's "
+        "--teacher-option (temperature=0, max_tokens=1024, ...)")
+    tasks: str = opt("simpler", help="comma-separated task names, or simpler (the seven of Table 1), metaworld (the "
+        "four of Table 2), all (default %(default)s)")
+    # The paper: 50 per SIMPLER task, 30 per MetaWorld task.
+    episodes: int = opt(50, help="episodes per task and view (default %(default)s)")
+    views: tuple[str, ...] = opt((), flag="--view", help="camera views, comma-separated (MetaWorld: 1,2); tasks "
+        "without them run their own (default: each task's first)")
+    seed: int = opt(0, help="first reset seed of every task (default %(default)s)")
+    max_rounds: int = opt(15, help="round budget per episode (default %(default)s)")
+    workers: int = opt(1, help="episodes at once, each in its own process")
+    representation: RepresentationName = opt("axis", help="how orientations appear in the prompt and the ACTION: axis "
+        "(the paper's) or euler (roll, pitch, yaw: its Table-4 ablation; the scripted policy answers in it too)")
+    image_size: int = opt(256, help="camera resolution (default %(default)s)")
+    scene_source: SceneSource = opt("points", help="points: PCA of the segmented depth cloud; mesh: exact boxes")
+    progress: bool = opt(True, help="no progress bar")
+
+    def problems(self) -> list[str]:
+        """Every problem of this config, each naming its flag; [] when it can run."""
+        found = field_problems(self) + [f"--policy-option cannot set {k!r}: it has its own flag"
+                                        for k in self.policy_options if k in OWN_FLAG_OPTIONS]
+        names = [n for item in self.tasks.split(",") if (n := item.strip())]
+        unknown = [p for n in names if n not in TASK_GROUPS and (p := refusal(get_task, n))]
+        if not names:
+            unknown.append("--tasks names no task; give task names or one of " + ", ".join(TASK_GROUPS))
+        return found + (unknown or [p for p in [refusal(plan_cells, self)] if p])  # views need known tasks
 
 
 @dataclass(frozen=True)
@@ -175,14 +199,6 @@ def plan_cells(cfg: EvalConfig) -> list[tuple[str, str]]:
     return cells
 
 
-def _check(cfg: EvalConfig) -> None:
-    if cfg.policy not in POLICIES:
-        raise ConfigError(f"unknown policy {cfg.policy!r}; expected one of {', '.join(POLICIES)}")
-    if cfg.episodes < 1:
-        raise ConfigError("--episodes must be at least 1")
-    get_representation(cfg.representation)
-
-
 def _collect_config(cfg: EvalConfig, task: str, view: str, folder: Path, missing: int) -> CollectConfig:
     entry = get_task(task)
     return CollectConfig(task=task, episodes=missing, out=folder, teacher=cfg.policy, teacher_url=cfg.policy_url,
@@ -193,11 +209,15 @@ def _collect_config(cfg: EvalConfig, task: str, view: str, folder: Path, missing
 
 
 def _held_seeds(folder: Path, task: str) -> set[int]:
+    from rmdata.format import store
+
     return {seed for t, seed in store.existing_seeds(folder) if t == task} if folder.exists() else set()
 
 
 def cell_result(folder: Path, task: str, view: str, seeds: Sequence[int]) -> CellResult:
     """The rates of the episodes in ``folder`` (and its failed/) for ``task`` and ``seeds``, from the files."""
+    from rmdata.format import store  # here, not at the top: `rmdata --help` builds its flags from EvalConfig
+
     wanted, seen = set(seeds), {}
     for f in store.episode_files(folder, include_failed=True) if folder.exists() else []:
         try:
@@ -243,7 +263,9 @@ def _check_resume(out: Path, cfg: EvalConfig) -> None:
 def run_eval(cfg: EvalConfig) -> EvalResults:
     """Run every cell's missing seeds, then compute and write the results (results.json, results.csv) from the
     episodes on disk."""
-    _check(cfg)
+    from rmdata.collect.collector import run_collect
+
+    raise_problems(cfg.problems())
     cells = plan_cells(cfg)
     out = Path(cfg.out)
     _check_resume(out, cfg)
