@@ -1,5 +1,8 @@
 """The long help texts of the command line (``rmdata eval --help``, ``audit --help``, ``export --help``): prose that
-explains a command's output, kept apart so that ``main.py`` stays the parser and the calls."""
+explains a command's output, kept apart so that the command modules stay the parsers and the calls; and what the
+commands share in how they print."""
+
+MAX_LISTED = 50  # problems listed one by one, then a count of the rest
 
 EVAL_HELP = """\
 Evaluate a policy on its own (no hints) over the paper's tasks; every episode is kept, successes and failures, under

@@ -7,9 +7,8 @@ import argparse
 import json
 from pathlib import Path
 
+from rmdata.cli.help import MAX_LISTED
 from rmdata.errors import EXIT_FAIL, EXIT_OK
-
-MAX_LISTED = 50  # problems listed one by one
 
 
 def _segment_db(args: argparse.Namespace) -> int:
