@@ -4,6 +4,7 @@ import, no two rmdata modules import each other even indirectly, and no file gro
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -23,37 +24,66 @@ def _run(tool: str, *args: str, cwd: Path = ROOT, env: dict | None = None) -> su
     return subprocess.run([str(exe), *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
 
 
+@pytest.mark.proc
 def test_ruff_is_clean():
     p = _run("ruff", "check", "--no-cache", ".")
     assert p.returncode == 0, p.stdout + p.stderr
 
 
-def test_the_import_contracts_are_kept():
-    p = _run("lint-imports", "--no-cache")
-    assert p.returncode == 0, p.stdout + p.stderr
-    assert "0 broken" in p.stdout
+@pytest.fixture(scope="module")
+def contracts() -> subprocess.CompletedProcess:
+    """``lint-imports`` over the tree as it is, run once for the module."""
+    return _run("lint-imports", "--no-cache")
 
 
-@pytest.mark.parametrize("importer, line, contract", [
+@pytest.mark.proc
+def test_the_import_contracts_are_kept(contracts):
+    assert contracts.returncode == 0, contracts.stdout + contracts.stderr
+    assert "0 broken" in contracts.stdout
+
+
+# (importer, the forbidden import added to it, the contract that must report it)
+UPWARD = [
     ("sim/simulator.py", "from rmdata.collect import collector", "cli over train/segment"),  # a layer looks up
     ("records.py", "from rmdata.format import store", "cli over train/segment"),  # the core reaches into format
     ("sim/maniskill/adapter.py", "from rmdata.sim.metaworld import spec", "never import each other"),
     ("collect/executor.py", "from rmdata.collect import collector", "the loop over its executors"),
-])
-def test_an_upward_import_breaks_a_contract(tmp_path, importer, line, contract):
-    # A scratch copy with one forbidden import added: the same contracts must report it, by name.
-    shutil.copytree(ROOT / "rmdata", tmp_path / "rmdata", ignore=shutil.ignore_patterns("__pycache__"))
-    shutil.copy(ROOT / "pyproject.toml", tmp_path / "pyproject.toml")
-    target = tmp_path / "rmdata" / importer
-    target.write_text(target.read_text() + f"\n{line}  # noqa\n")
-    env = {**os.environ, "PYTHONPATH": str(tmp_path)}  # the copy shadows the installed rmdata
-    p = _run("lint-imports", "--no-cache", cwd=tmp_path, env=env)
+]
+
+
+@pytest.fixture(scope="module")
+def broken_contracts(tmp_path_factory) -> tuple[int, str, dict[str, str]]:
+    """One scratch copy with every import of UPWARD added, checked by one ``lint-imports`` run: (exit code, output,
+    each broken contract's section of the report by its title). Each test below then finds its own import in its
+    own contract's section, so no import's report can stand in for another's."""
+    root = tmp_path_factory.mktemp("upward")
+    shutil.copytree(ROOT / "rmdata", root / "rmdata", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(ROOT / "pyproject.toml", root / "pyproject.toml")
+    for importer, line, _ in UPWARD:
+        target = root / "rmdata" / importer
+        target.write_text(target.read_text() + f"\n{line}  # noqa\n")
+    env = {**os.environ, "PYTHONPATH": str(root)}  # the copy shadows the installed rmdata
+    p = _run("lint-imports", "--no-cache", cwd=root, env=env)
     out = p.stdout + p.stderr
-    assert p.returncode != 0, out
-    importer_module = "rmdata." + importer.removesuffix(".py").replace("/", ".")
+    report = out.split("Broken contracts", 1)[-1]
+    # A section: its title, a line of dashes as long as the title, then the imports that break it.
+    parts = re.split(r"^(.+)\n-+\n", report, flags=re.M)
+    sections = {title.strip(): body for title, body in zip(parts[1::2], parts[2::2], strict=True)}
+    return p.returncode, out, sections
+
+
+@pytest.mark.parametrize("importer, line, contract", UPWARD)
+@pytest.mark.proc
+def test_an_upward_import_breaks_a_contract(broken_contracts, importer, line, contract):
+    # The same contracts must report the forbidden import, by name, under the contract it breaks.
+    code, out, sections = broken_contracts
+    assert code != 0, out
     broken = [ln for ln in out.splitlines() if "BROKEN" in ln]
     assert any(contract in ln for ln in broken), out
-    assert importer_module in out, out
+    importer_module = "rmdata." + importer.removesuffix(".py").replace("/", ".")
+    package, name = line.removeprefix("from ").split(" import ")
+    section = next((body for title, body in sections.items() if contract in title), "")
+    assert f"- {importer_module} -> {package}.{name} " in section, out
 
 
 def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:

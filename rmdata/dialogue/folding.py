@@ -50,8 +50,8 @@ def fold_into(hint: str, answer: str) -> str:
     blanks before the tag are dropped), or, for an answer that does not open with ``<think>`` (a teacher that broke
     the format), before the whole text. A sentence of the answer that only quotes the hint is dropped (see above).
 
-    >>> fold_into("Too low.", "<think>\nRaise it.</think>\n<answer>ACTION: ...</answer>")
-    '<think>\nToo low.\nRaise it.</think>\n<answer>ACTION: ...</answer>'
+    >>> fold_into("Too low.", "<think>\\nRaise it.</think>\\n<answer>ACTION: ...</answer>")
+    '<think>\\nToo low.\\nRaise it.</think>\\n<answer>ACTION: ...</answer>'
     """
     m = _THINK_OPEN.match(answer)
     if not m:

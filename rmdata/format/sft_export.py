@@ -327,8 +327,8 @@ def text_histogram(values: list[int], bins: int = 8, width: int = 30) -> str:
     """A few lines of ``lo-hi  ####  count``, equal-width bins from the smallest to the largest value.
 
     >>> print(text_histogram([1, 2, 2, 9], bins=2, width=4))
-          1-5       ####  3
-          6-10      #     1
+          1-5        ####  3
+          6-10       #     1
     """
     lo, hi = min(values), max(values)
     step = max(1, math.ceil((hi - lo + 1) / bins))

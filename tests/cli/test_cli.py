@@ -18,6 +18,8 @@ from rmdata.testing.episodes import make_test_episode
 
 RMDATA = [sys.executable, "-m", "rmdata"]
 
+pytestmark = pytest.mark.proc  # every test runs the rmdata command in a subprocess
+
 
 def run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
     return subprocess.run(RMDATA + list(args), capture_output=True, text=True, timeout=timeout,
@@ -144,29 +146,47 @@ def test_a_kill_during_collection_loses_nothing_and_a_rerun_resumes(tmp_path: Pa
         assert f.exists()
 
 
+@pytest.fixture(scope="module")
+def doctor() -> dict[str, subprocess.CompletedProcess]:
+    """``rmdata doctor`` run once per setting for the module, all three at once (each takes seconds, much of it
+    waiting on the renderers' start-up): as is, without a Vulkan driver, and with a MuJoCo that needs a display."""
+    no_display = {k: v for k, v in os.environ.items() if k != "DISPLAY"}
+    # GLFW needs a display, which a CI machine has not: MetaWorld cannot render, and doctor says why.
+    settings = {"as is": None, "no vulkan": dict(os.environ, VK_ICD_FILENAMES="/nonexistent/icd.json"),
+                "mujoco glfw": dict(no_display, MUJOCO_GL="glfw")}
+    procs = {name: subprocess.Popen(RMDATA + ["doctor"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                    env=env, stdin=subprocess.DEVNULL) for name, env in settings.items()}
+    done = {}
+    try:
+        for name, proc in procs.items():
+            out, err = proc.communicate(timeout=300)
+            done[name] = subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    return done
+
+
 @pytest.mark.sim
-def test_a_missing_renderer_says_what_to_install():
-    env = dict(os.environ, VK_ICD_FILENAMES="/nonexistent/icd.json")
-    p = subprocess.run(RMDATA + ["doctor"], capture_output=True, text=True, timeout=300, env=env,
-                       stdin=subprocess.DEVNULL)
+def test_a_missing_renderer_says_what_to_install(doctor):
+    p = doctor["no vulkan"]
     assert p.returncode == 3, (p.stdout, p.stderr)
     assert "Traceback" not in p.stderr
     assert "mesa-vulkan-drivers" in p.stderr and "scripts/setup.sh" in p.stderr
 
 
 @pytest.mark.sim
-def test_doctor_checks_both_renderers():
-    p = subprocess.run(RMDATA + ["doctor"], capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL)
+def test_doctor_checks_both_renderers(doctor):
+    p = doctor["as is"]
     assert p.returncode == 0, (p.stdout, p.stderr)
     assert "MuJoCo" in p.stdout and "mw_close_drawer" in p.stdout
     assert "SAPIEN" in p.stdout and "stack_cube" in p.stdout
 
 
 @pytest.mark.sim
-def test_a_mujoco_without_offscreen_gl_says_what_to_set():
-    # GLFW needs a display, which a CI machine has not: MetaWorld cannot render, and doctor says why.
-    env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}
-    p = subprocess.run(RMDATA + ["doctor"], capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL,
-                       env=dict(env, MUJOCO_GL="glfw"))
+def test_a_mujoco_without_offscreen_gl_says_what_to_set(doctor):
+    p = doctor["mujoco glfw"]
     assert p.returncode == 3, (p.stdout, p.stderr)
     assert "MUJOCO_GL=egl" in p.stderr and "SAPIEN" not in p.stdout

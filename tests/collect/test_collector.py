@@ -34,11 +34,13 @@ class ScriptAnnotator:
 
 
 class FlakyTeacher:
-    """Answers garbage first (twice), then hands over to the oracle."""
+    """Answers garbage first (twice: the second a command that would create ``marker`` if it were ever run), then
+    hands over to the oracle."""
 
     name = "flaky"
 
-    def __init__(self):
+    def __init__(self, marker: Path):
+        self.marker = marker
         self.inner = ScriptedTeacher()
         self.calls = 0
         self.seen: list[Conversation] = []
@@ -49,7 +51,7 @@ class FlakyTeacher:
         if self.calls == 1:
             return "I think we should move.\nACTION: np.array([0.1, 0.2])"
         if self.calls == 2:
-            return "ACTION: __import__('os').system('echo pwned')"
+            return f"ACTION: __import__('os').system('touch {self.marker}')"
         return self.inner.respond(conversation)
 
     def identity(self):
@@ -88,7 +90,8 @@ def test_hints_are_folded_into_the_next_assistant_turn():
 
 
 def test_parse_failures_go_back_to_the_teacher_as_feedback(tmp_path: Path):
-    teacher = FlakyTeacher()
+    marker = tmp_path / "pwned"
+    teacher = FlakyTeacher(marker)
     ep = run_episode(FakeStackSim(), teacher, NoAnnotator(), seed=0, max_rounds=15, episode_id="ep_x",
                      main_part="red cube")
     assert ep.meta.success
@@ -99,7 +102,7 @@ def test_parse_failures_go_back_to_the_teacher_as_feedback(tmp_path: Path):
     second_user = teacher.seen[1].messages[-1].text
     assert second_user.startswith("Your last answer could not be executed:")
     assert "10" in second_user
-    assert not Path("pwned").exists()
+    assert not marker.exists()  # the command in the second answer was read as text, never run
 
 
 def test_collect_keeps_successes_resumes_and_never_clobbers(tmp_path: Path):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import time
 from itertools import pairwise
 from pathlib import Path
@@ -82,6 +83,7 @@ def _busy_section(sem, held, log: str, rounds: int) -> None:
     slot.release()
 
 
+@pytest.mark.proc
 def test_slot_holders_in_different_processes_never_overlap(tmp_path: Path):
     sem = CTX.Semaphore(1)
     logs = [tmp_path / f"w{i}.log" for i in range(3)]
@@ -96,5 +98,23 @@ def test_slot_holders_in_different_processes_never_overlap(tmp_path: Path):
     assert all(prev[1] <= nxt[0] for prev, nxt in pairwise(spans)), spans  # one at a time
 
 
-def test_available_cores_is_positive():
-    assert 1 <= available_cores() <= (mp.cpu_count() or 1)
+def test_available_cores_are_the_affinity_mask_not_the_machine(monkeypatch):
+    # This process's own mask, which taskset and container CPU sets narrow below os.cpu_count().
+    assert available_cores() == len(os.sched_getaffinity(0))
+    monkeypatch.setattr(cpu_slots.os, "cpu_count", lambda: 64)
+    monkeypatch.setattr(cpu_slots.os, "sched_getaffinity", lambda pid: {2, 5})  # pinned to two of 64 cores
+    assert available_cores() == 2
+    monkeypatch.setattr(cpu_slots.os, "sched_getaffinity", lambda pid: set())
+    assert available_cores() == 1  # never zero slots
+
+
+@pytest.mark.parametrize("error", [AttributeError, OSError])
+def test_without_an_affinity_mask_available_cores_are_the_machines(monkeypatch, error):
+    def no_mask(pid):
+        raise error("no sched_getaffinity here")
+
+    monkeypatch.setattr(cpu_slots.os, "sched_getaffinity", no_mask)  # not on Linux, or the call refused
+    monkeypatch.setattr(cpu_slots.os, "cpu_count", lambda: 6)
+    assert available_cores() == 6
+    monkeypatch.setattr(cpu_slots.os, "cpu_count", lambda: None)  # cpu_count may not know
+    assert available_cores() == 1

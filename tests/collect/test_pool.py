@@ -104,6 +104,7 @@ def test_plan_seeds_is_the_serial_order_skipping_collected_ones():
     assert plan_seeds(0, 3, {0, 2, 9}) == ([1, 3, 4], [0, 2])
 
 
+@pytest.mark.proc
 def test_a_bad_teacher_config_fails_every_worker_and_raises_it(tmp_path):
     # openai without a URL: every worker fails while building its teacher (before any simulator), so the
     # run raises the same ConfigError the serial run would, instead of "succeeding" with nothing collected.
@@ -114,6 +115,7 @@ def test_a_bad_teacher_config_fails_every_worker_and_raises_it(tmp_path):
 
 # ---------------------------------------------------------------------- the real simulator
 @pytest.mark.sim
+@pytest.mark.proc
 def test_parallel_gives_the_serial_runs_episodes_and_resumes(tmp_path):
     serial_out, par_out = tmp_path / "serial", tmp_path / "parallel"
     serial = run_collect(config(serial_out, episodes=6))
@@ -140,6 +142,7 @@ def test_parallel_gives_the_serial_runs_episodes_and_resumes(tmp_path):
 
 
 @pytest.mark.sim
+@pytest.mark.proc
 def test_workers_overlap_a_slow_teacher(tmp_path, oracle_stub):
     # 1 s per reply: the serial run takes at least rounds x 1 s; four workers should take about a quarter of it.
     cfg = config(tmp_path / "ds", episodes=4, workers=4, teacher="openai", teacher_url=oracle_stub.url,
@@ -153,6 +156,7 @@ def test_workers_overlap_a_slow_teacher(tmp_path, oracle_stub):
 
 
 @pytest.mark.sim
+@pytest.mark.proc
 def test_a_dead_teacher_server_fails_the_episodes_and_the_run_goes_on(tmp_path):
     with socket.socket() as sock:  # a port nobody listens on
         sock.bind(("127.0.0.1", 0))
@@ -168,6 +172,7 @@ def test_a_dead_teacher_server_fails_the_episodes_and_the_run_goes_on(tmp_path):
 
 
 @pytest.mark.sim
+@pytest.mark.proc
 def test_an_episode_that_raises_and_a_killed_worker_are_reported_not_fatal(tmp_path):
     out = tmp_path / "ds"
     # Seeds 5 and 6 are slow, so seeds are still waiting when the death is noticed: a SIGKILLed process with
@@ -188,6 +193,7 @@ def test_an_episode_that_raises_and_a_killed_worker_are_reported_not_fatal(tmp_p
 
 
 @pytest.mark.sim
+@pytest.mark.proc
 def test_more_workers_than_cores_share_cpu_slots_and_a_killed_holder_gives_its_back(tmp_path, monkeypatch):
     import rmdata.collect.pool as workers
 
@@ -203,6 +209,7 @@ def test_more_workers_than_cores_share_cpu_slots_and_a_killed_holder_gives_its_b
     assert run_parallel(config(tmp_path / "few", episodes=2, workers=1)).cpu_slots == 0  # no more workers than cores
 
 @pytest.mark.sim
+@pytest.mark.proc
 def test_ctrl_c_stops_the_workers_and_leaves_only_whole_episodes(tmp_path, oracle_stub):
     out = tmp_path / "ds"
     cmd = [sys.executable, "-m", "rmdata", "collect", "--task", TASK, "--episodes", "20", "--workers", "2",

@@ -20,7 +20,11 @@ TASK = "mw_close_drawer"
 
 @pytest.fixture(scope="module")
 def ray_local():
-    ray = pytest.importorskip("ray", reason="--executor ray needs the ray extra (in dev)")
+    # ray is in the dev extra the tests run with: a missing ray is a broken set-up, never a reason to skip.
+    try:
+        import ray
+    except ImportError as e:
+        pytest.fail(f"--executor ray's tests need ray, part of rmdata[dev] (./scripts/setup.sh installs it): {e}")
     ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1", configure_logging=False)
     yield ray
     ray.shutdown()
@@ -41,6 +45,8 @@ def _by_seed(folder: Path) -> dict[int, tuple]:
     return out
 
 
+@pytest.mark.proc
+@pytest.mark.sim
 def test_ray_collects_the_same_episodes_as_the_local_executor(ray_local, tmp_path):
     local = run_collect(_cfg(tmp_path / "local"))
     summary = run_collect(_cfg(tmp_path / "ray", executor="ray", workers=2))
@@ -54,6 +60,8 @@ def test_ray_collects_the_same_episodes_as_the_local_executor(ray_local, tmp_pat
     assert len(set(names)) == len(names) == 4
 
 
+@pytest.mark.proc
+@pytest.mark.sim
 def test_transfer_writes_the_actors_episodes_here(ray_local, tmp_path):
     summary = run_collect(_cfg(tmp_path / "t", executor="ray", workers=2, episodes=2, transfer=True))
     assert summary.attempted == 2 and not summary.lost_seeds
@@ -63,6 +71,8 @@ def test_transfer_writes_the_actors_episodes_here(ray_local, tmp_path):
     assert not [p for p in (tmp_path / "t").rglob("*") if p.name.startswith(".")]  # no temporary leftovers
 
 
+@pytest.mark.proc
+@pytest.mark.sim
 def test_an_actor_killed_mid_episode_costs_only_its_seed(ray_local, tmp_path):
     """A slow teacher (a stub server answering after 1 s) keeps episodes in flight; one actor is killed while it
     holds a seed: that seed is retried on the other actor, the run finishes, no seed is collected twice."""
@@ -97,10 +107,11 @@ def test_an_actor_killed_mid_episode_costs_only_its_seed(ray_local, tmp_path):
 def test_ray_options_are_checked(tmp_path):
     with pytest.raises(ConfigError, match="for --executor ray"):
         run_collect(_cfg(tmp_path / "x", transfer=True))
-    with pytest.raises(ConfigError, match="local or ray"):
+    with pytest.raises(ConfigError, match="known executors: local, ray"):
         run_collect(_cfg(tmp_path / "x", executor="slurm"))
 
 
+@pytest.mark.proc
 def test_the_cpu_slots_actor_counts_its_holders(ray_local):
     from rmdata.collect.ray_pool import _Slots
 

@@ -271,6 +271,7 @@ def test_a_version_mismatch_is_a_warning(recorded, tmp_path: Path):
 
 
 @pytest.mark.sim
+@pytest.mark.proc
 def test_the_cli_exits_0_when_reproduced_1_when_diverging_2_on_usage(recorded, tmp_path: Path):
     run = [sys.executable, "-m", "rmdata", "replay"]
 

@@ -6,15 +6,18 @@ numbers are the ones the text spells, not what the parser happens to return.
 
 from __future__ import annotations
 
+import ast
 import builtins
 import contextlib
 import os
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from rmdata.dialogue import action as action_module
 from rmdata.dialogue.action import ORTHO_TOLERANCE_DEG, UNIT_TOLERANCE, parse_action
 from rmdata.errors import ActionParseError, RmdataError
 from rmdata.records import GoalPose
@@ -116,10 +119,6 @@ def test_parse_good(text, expected):
     assert goal.corrections == ()  # these are exact unit, orthogonal axes
 
 
-def test_number_of_good_and_bad_cases_is_large():
-    assert len(GOOD) + len(BAD) + len(HARMFUL) >= 60
-
-
 # --------------------------------------------------------------------------------------------------------------------
 # Badly formed answers: (id, text, words the message must hold, case-insensitively)
 
@@ -213,6 +212,48 @@ def test_bracket_scan_is_bounded():
     text = "ACTION: np.array([" + "0, " * 5000 + "0])"
     with pytest.raises(ActionParseError, match="never closed"):
         parse_action(text)
+
+
+def _refusals() -> dict[int, str]:
+    """Every ``raise ActionParseError`` in rmdata/dialogue/action.py: its line -> the function it is in."""
+    tree = ast.parse(Path(action_module.__file__).read_text(encoding="utf-8"))
+    found = {}
+    for fn in ast.walk(tree):
+        if isinstance(fn, ast.FunctionDef):
+            for node in ast.walk(fn):
+                if (isinstance(node, ast.Raise) and isinstance(node.exc, ast.Call)
+                        and getattr(node.exc.func, "id", None) == "ActionParseError"):
+                    found[node.lineno] = fn.name
+    return found
+
+
+def test_the_cases_reach_every_refusal_of_the_parser():
+    """The cases of this file (badly formed, harmful, not text, too long) between them take every way the parser
+    has of refusing an answer: a refusal added to action.py without a case here, or a case whose refusal moved
+    elsewhere, fails this test."""
+    refusals = _refusals()
+    assert len(refusals) >= 15, refusals  # the scan found the raises (it would pass vacuously on none)
+    source = action_module.__file__
+    reached: set[int] = set()
+
+    def trace(frame, event, arg):
+        if frame.f_code.co_filename != source:
+            return None
+        if event == "line":
+            reached.add(frame.f_lineno)
+        return trace
+
+    texts = [b[1] for b in BAD] + [h[1].replace("{M}", "/nonexistent/pwned") for h in HARMFUL]
+    texts += [None, "ACTION: np.array([" + "0, " * 5000 + "0])"]  # not text; a list closed too far away
+    sys.settrace(trace)
+    try:
+        for text in texts:
+            with contextlib.suppress(ActionParseError):
+                parse_action(text)
+    finally:
+        sys.settrace(None)
+    missed = {line: fn for line, fn in refusals.items() if line not in reached}
+    assert not missed, f"refusals of action.py no case here reaches (line: function): {missed}"
 
 
 # --------------------------------------------------------------------------------------------------------------------

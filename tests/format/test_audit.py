@@ -319,6 +319,7 @@ def test_text_helpers():
 
 
 # ------------------------------------------------------------------------------------------------ command line
+@pytest.mark.proc
 def test_json_output_parses_and_has_the_keys(tmp_path):
     ds = dataset(tmp_path, clean_episode(), _close_moves(clean_episode()))
     p = run("audit", str(ds), "--json")
@@ -336,6 +337,7 @@ def test_json_output_parses_and_has_the_keys(tmp_path):
     assert set(out["tasks"][0]) == {"task", "episodes", "rounds", "successes", "success_share", "teacher_mistakes"}
 
 
+@pytest.mark.proc
 def test_audit_exit_codes_and_table(tmp_path):
     clean = dataset(tmp_path, clean_episode(), name="clean")
     p = run("audit", str(clean))
@@ -351,6 +353,7 @@ def test_audit_exit_codes_and_table(tmp_path):
     assert p.returncode == 0 and all(key in p.stdout for key in CHECKS)
 
 
+@pytest.mark.proc
 def test_validate_strict_fails_on_a_format_violation_and_plain_validate_does_not(tmp_path):
     ds = dataset(tmp_path, clean_episode(), _missing_think(clean_episode()))
     assert run("validate", str(ds)).returncode == 0
@@ -365,6 +368,7 @@ def test_validate_strict_fails_on_a_format_violation_and_plain_validate_does_not
     assert run("validate", "--strict", str(clean)).returncode == 0
 
 
+@pytest.mark.proc
 def test_several_folders_are_audited_together_and_an_empty_one_is_refused(tmp_path):
     a = dataset(tmp_path, clean_episode(), name="a")
     b = dataset(tmp_path, _below_table(clean_episode()), name="b")

@@ -8,6 +8,8 @@ import subprocess
 import sys
 from dataclasses import replace
 
+import pytest
+
 from rmdata.format.card import card_stats, render_card
 from rmdata.format.store import iter_episodes, summarize, write_episode
 from rmdata.testing.episodes import make_test_episode
@@ -39,6 +41,7 @@ def test_the_card_counts_what_info_counts(tmp_path):
     assert "ACTION: np.array([x, y, z, lx, ly, lz, bx, by, bz, g])" in body
 
 
+@pytest.mark.proc
 def test_the_loading_snippet_runs_as_written(tmp_path):
     ds = _dataset(tmp_path)
     text = render_card(card_stats(iter_episodes(ds)), "mcap", path=str(ds))
@@ -48,6 +51,7 @@ def test_the_loading_snippet_runs_as_written(tmp_path):
     assert p.stdout.split() == ["pick_cube", "True", "3", "pick_cube", "True", "4"]
 
 
+@pytest.mark.proc
 def test_rmdata_card_prints_the_card_and_its_numbers(tmp_path):
     ds = _dataset(tmp_path)
     p = subprocess.run([sys.executable, "-m", "rmdata", "card", str(ds), "--json"], capture_output=True, text=True,

@@ -6,6 +6,8 @@ import subprocess
 import sys
 from dataclasses import replace
 
+import pytest
+
 from rmdata.format.store import write_episode
 from rmdata.testing.episodes import make_test_episode
 
@@ -22,6 +24,7 @@ def _source(tmp_path):
     return ds
 
 
+@pytest.mark.proc
 def test_export_writes_the_target_and_its_card(tmp_path):
     src = _source(tmp_path)
     out = tmp_path / "bags"
@@ -36,6 +39,7 @@ def test_export_writes_the_target_and_its_card(tmp_path):
     assert again.returncode == 0 and "0 episodes exported, 2 already there" in again.stdout, again.stdout
 
 
+@pytest.mark.proc
 def test_export_refuses_what_it_cannot_do_without_a_traceback(tmp_path):
     src = _source(tmp_path)
     p = run("export", str(tmp_path / "missing"), "--to", "trl", "--out", str(tmp_path / "o"))

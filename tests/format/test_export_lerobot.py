@@ -267,6 +267,7 @@ def killed(tmp_path_factory) -> tuple[Path, dict[tuple[str, int], Path]]:
 
 
 @pytest.mark.parametrize("kill", list(KILLS), ids=[f"{p}-batch{b}" for p, b in KILLS])
+@pytest.mark.proc
 def test_a_killed_export_loads_and_a_rerun_completes_it(lerobot, killed, kill):
     src, outs = killed
     out, held = outs[kill], KILLS[kill]
@@ -350,6 +351,7 @@ def test_how_many_writers_by_default():
     assert auto_writers(10**6) == min(cores, 4)
 
 
+@pytest.mark.proc
 def test_parallel_writers_give_the_one_writer_export(lerobot, tmp_path):
     src, par, one = tmp_path / "src", tmp_path / "par", tmp_path / "one"
     write_source(src, 1, 5, size=VIDEO_SIZE)
@@ -387,6 +389,7 @@ def _lock_free(folder: Path) -> bool:
 
 
 @pytest.mark.parametrize("how", ["sigkill", "ctrl-c"])
+@pytest.mark.proc
 def test_a_killed_parallel_export_is_resumed_or_published(lerobot, tmp_path, how):
     """Two writers of 4 episodes each, in batches of 2, stopped in their second batches: SIGKILL to the parent
     alone (the writers die with it) or Ctrl-C (SIGINT to the whole process group: each writer drops its batch and

@@ -381,6 +381,7 @@ _KILLED = textwrap.dedent("""
 
 
 @pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.proc
 def test_a_killed_export_leaves_no_bag_and_a_rerun_completes(kind, source, tmp_path):
     folder, episodes, _ = source
     out, flag = tmp_path / "bags", tmp_path / "inside-a-bag"

@@ -211,7 +211,8 @@ def _labelled(trainer, row: dict) -> str:
     return trainer.processing_class.tokenizer.decode(kept)
 
 
-def test_sft_trainer_trains_two_steps_on_the_trl_export(export, tmp_path):
+@pytest.mark.model
+def test_sft_trainer_trains_two_steps_on_the_trl_export(export, tiny_qwen, tmp_path):
     """SFTTrainer (CPU, 2 steps) on the TRL exports and the tiny random Qwen2.5-VL, whose template carries
     {% generation %} markers.
 
@@ -225,9 +226,8 @@ def test_sft_trainer_trains_two_steps_on_the_trl_export(export, tmp_path):
     from trl.chat_template_utils import has_generation_markers
 
     from rmdata.format.trl_loss import honour_loss_flags
-    from rmdata.testing.tiny_qwen import build_tiny_qwen25vl
 
-    ckpt = build_tiny_qwen25vl(tmp_path / "tiny")
+    ckpt = tiny_qwen  # the session's (tests/conftest.py)
     processor = AutoProcessor.from_pretrained(ckpt)
     assert has_generation_markers(processor.chat_template)
     model = AutoModelForImageTextToText.from_pretrained(ckpt)

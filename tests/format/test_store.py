@@ -244,6 +244,7 @@ def test_two_threads_write_into_one_directory(tmp_path: Path) -> None:
             assert topics.count("/camera/image") == n_rounds and topics.count("/rmdata/episode") == 1
 
 
+@pytest.mark.proc
 def test_two_processes_reserve_distinct_ids(tmp_path: Path) -> None:
     code = ("import sys; from pathlib import Path; from rmdata.format.store import reserve_episode_id\n"
             "for _ in range(25): print(reserve_episode_id(Path(sys.argv[1]))[0])")
@@ -457,6 +458,7 @@ for _ in itertools.count():
 """
 
 
+@pytest.mark.proc
 def test_sigkill_mid_run_leaves_only_whole_files(tmp_path: Path) -> None:
     rng = random.Random(0)
     for _cycle in range(3):

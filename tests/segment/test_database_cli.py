@@ -8,6 +8,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
@@ -15,6 +16,7 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
                           timeout=120, stdin=subprocess.DEVNULL)
 
 
+@pytest.mark.proc
 def test_add_check_and_find(tmp_path: Path):
     img = np.zeros((24, 32, 3), np.uint8)
     img[6:14, 4:20] = (200, 60, 20)

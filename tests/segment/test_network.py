@@ -33,6 +33,7 @@ def _lite0_file_state() -> dict[str, torch.Tensor]:
 
 # resnet101 and swin_b are built at random (~1 s each) and run on one 64x64 support: the cheapest episode there is.
 @pytest.mark.parametrize(("name", "b", "n"), [(LITE0, 2, 2), ("resnet50", 2, 2), ("resnet101", 1, 1), ("swin_b", 1, 1)])
+@pytest.mark.model
 def test_every_backbone_gives_logits_and_trains_only_the_head(name, b, n):
     torch.manual_seed(0)
     seg = Segm(name, pretrained=False).train()
@@ -49,6 +50,7 @@ def test_every_backbone_gives_logits_and_trains_only_the_head(name, b, n):
     assert not seg.backbone.training  # frozen: BatchNorm keeps its statistics while the head trains
 
 
+@pytest.mark.model
 def test_an_unfrozen_backbone_trains_too():
     torch.manual_seed(0)
     seg = Segm(LITE0, freeze_backbone=False).train()
@@ -72,6 +74,7 @@ def _features_like(seg: Segm, vectors: torch.Tensor, noise: float, seed: int) ->
     return maps
 
 
+@pytest.mark.model
 def test_pruning_keeps_the_supports_whose_features_match_the_querys():
     torch.manual_seed(0)
     seg = Segm(LITE0)
@@ -91,6 +94,7 @@ def test_pruning_keeps_the_supports_whose_features_match_the_querys():
     assert seg.prune(query_feats, support_feats, 5).tolist() == [list(range(5))] * 2  # nothing to prune
 
 
+@pytest.mark.model
 def test_forward_prunes_before_correlating():
     torch.manual_seed(0)
     seg = Segm(LITE0, n_keep=2).eval()
@@ -109,6 +113,7 @@ def test_forward_prunes_before_correlating():
     assert not torch.allclose(logits, dropped)
 
 
+@pytest.mark.model
 def test_prepared_supports_serve_many_queries_as_forward_features_does():
     torch.manual_seed(0)
     seg = Segm(LITE0).eval()
@@ -125,6 +130,7 @@ def test_prepared_supports_serve_many_queries_as_forward_features_does():
         seg.prepare_supports(sf, masks[:, :2])
 
 
+@pytest.mark.model
 def test_the_last_step_sees_the_query_image_at_stride_two():
     # With the features and supports fixed, the image alone changes the logits (the image-guided step), and mostly
     # where it changed: an edit of one 8x8 block moves the logits there far more than in the far corner (GroupNorm
@@ -177,6 +183,7 @@ def test_the_inference_attention_equals_the_softmax_of_training(scale):
     torch.testing.assert_close(fast, reference, atol=1e-5, rtol=1e-4)
 
 
+@pytest.mark.model
 def test_the_folded_lite0_computes_what_the_packages_blocks_do():
     backbone = make_backbone(LITE0)
     image = torch.rand(2, 3, 70, 52)  # odd sizes on the way down: the asymmetric "same" padding
@@ -196,6 +203,7 @@ def test_the_folded_lite0_computes_what_the_packages_blocks_do():
         torch.testing.assert_close(out, ref, atol=1e-4 * ref.abs().max().item(), rtol=1e-4)
 
 
+@pytest.mark.model
 def test_lite0_loads_its_shipped_imagenet_weights_and_can_start_random():
     shipped = _lite0_file_state()
     pretrained = make_backbone(LITE0).net.state_dict()
@@ -207,6 +215,7 @@ def test_lite0_loads_its_shipped_imagenet_weights_and_can_start_random():
     assert not torch.equal(random["_blocks.12._project_conv.weight"], shipped["_blocks.12._project_conv.weight"])
 
 
+@pytest.mark.model
 def test_weights_load_from_safetensors_and_pth_files_are_refused(tmp_path):
     torch.manual_seed(0)
     source = make_backbone("resnet50")
@@ -224,6 +233,7 @@ def test_weights_load_from_safetensors_and_pth_files_are_refused(tmp_path):
         make_backbone(LITE0, pretrained=False, weights=pth)
 
 
+@pytest.mark.model
 def test_bad_backbones_and_weights_are_config_errors(tmp_path):
     with pytest.raises(ConfigError, match="unknown backbone 'vgg16'.*efficientnet-lite0"):
         make_backbone("vgg16")
@@ -245,6 +255,7 @@ def test_bad_backbones_and_weights_are_config_errors(tmp_path):
     assert set(BACKBONES) == {LITE0, "resnet50", "resnet101", "swin_b"}
 
 
+@pytest.mark.model
 def test_the_head_checkpoint_round_trips_into_a_fresh_segm(tmp_path):
     torch.manual_seed(0)
     trained = Segm(LITE0, n_keep=2).eval()

@@ -43,6 +43,7 @@ def _rmdata(*args: str) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.sim
+@pytest.mark.proc
 def test_a_recorded_bag_gives_the_part_where_the_simulator_put_it(recorded):
     bag, extrinsics, truth, tmp = recorded
     assert DEFAULT_CHECKPOINT.is_dir() and DEFAULT_DATABASE.is_dir()
@@ -62,6 +63,7 @@ def test_a_recorded_bag_gives_the_part_where_the_simulator_put_it(recorded):
 
 
 @pytest.mark.sim
+@pytest.mark.proc
 def test_a_part_the_database_does_not_hold_is_a_clear_error(recorded):
     bag, extrinsics, _, _ = recorded
     run = _rmdata("scene", "--bag", str(bag), "--parts", "purple giraffe", "--extrinsics", str(extrinsics))

@@ -60,6 +60,7 @@ def test_episodes_leave_out_held_out_parts_and_never_take_a_support_from_the_que
         load_pairs(load_database(tiny_db), tuple(COLOURS))
 
 
+@pytest.mark.model
 def test_training_lowers_the_loss_and_writes_a_checkpoint_that_loads(tiny_db, tmp_path):
     summary = train(_cfg(tiny_db, tmp_path / "ck"))
     assert summary.steps == 40 and summary.held_out == ("green square",)
@@ -80,6 +81,7 @@ def test_training_lowers_the_loss_and_writes_a_checkpoint_that_loads(tiny_db, tm
         assert torch.equal(model(x, sup, masks), again(x, sup, masks))
 
 
+@pytest.mark.model
 def test_a_checkpoint_folder_is_refused_unless_resumed_and_resuming_continues_the_steps(tiny_db, tmp_path):
     out = tmp_path / "ck"
     train(_cfg(tiny_db, out, steps=20))
@@ -91,6 +93,7 @@ def test_a_checkpoint_folder_is_refused_unless_resumed_and_resuming_continues_th
         train(_cfg(tiny_db, out, steps=30, resume=True))
 
 
+@pytest.mark.model
 def test_the_optimizer_state_round_trips_without_pickle(tiny_db, tmp_path):
     out = tmp_path / "ck"
     train(_cfg(tiny_db, out, steps=20))
@@ -121,6 +124,7 @@ def test_bad_training_settings_are_refused(tiny_db, tmp_path, change, message):
         train(_cfg(tiny_db, tmp_path / "ck", **change))
 
 
+@pytest.mark.model
 def test_the_segmenter_masks_at_the_query_size_and_caches_each_parts_supports(tiny_db, tmp_path):
     train(_cfg(tiny_db, tmp_path / "ck", steps=20))
     seg = Segmenter.load(tmp_path / "ck", tiny_db, pool=4, n_keep=2)

@@ -133,6 +133,7 @@ def sim(request):
 
 
 # ---------------------------------------------------------------------------------------------------- registry
+@pytest.mark.proc
 def test_importing_the_registry_imports_no_simulator():
     code = ("import sys; from rmdata.sim.tasks import TASKS; "
             "assert not {'mujoco', 'metaworld', 'gymnasium'} & set(sys.modules), sorted(sys.modules)")
@@ -337,6 +338,7 @@ def test_the_oracle_stacks_in_the_collector(stack):
     assert ep.meta.success and ep.meta.env_id == "rm-stack-v3" and "metaworld" in ep.meta.env_version
 
 
+@pytest.mark.proc
 def test_osmesa_is_the_fallback_when_egl_fails():
     code = ("import rmdata.sim.rendering as r; r._egl_works = lambda: False; "
             "from rmdata.sim.metaworld.tasks import MW_TASKS; "

@@ -139,6 +139,7 @@ TASK_NAMES = ["lift_can", "move_near", "stack_cube", "put_carrot_on_plate", "put
               "close_drawer"]
 
 
+@pytest.mark.proc
 def test_the_suite_imports_no_simulator():
     # The task registry imports the suite at startup; `rmdata --help` must stay fast.
     code = (f"import sys, rmdata.sim.maniskill.tasks as m; assert sorted(m.SUITE_TASKS) == sorted({TASK_NAMES!r}); "

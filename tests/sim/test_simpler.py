@@ -47,6 +47,7 @@ def test_simpler_scenes_report_the_registry_part_names_of_their_variant(task):
     assert set(names) - {"spoon"} <= set(entry.parts)
 
 
+@pytest.mark.sim
 def test_the_recorded_control_mode_is_the_one_the_env_runs():
     """A spec that asks for another controller (SIMPLER's WidowX takes delta targets) records it, not pd_ee_pose."""
     import dataclasses

@@ -56,6 +56,7 @@ def test_tasks_views_and_groups():
 
 
 @pytest.mark.sim
+@pytest.mark.proc
 def test_eval_against_a_stub_server_counts_what_the_stub_was_told(tmp_path):
     """Two tasks x 3 episodes, 3 rounds each: every episode's first answer does not parse, its second asks for a pose
     3 m away, its third is the oracle's; so a third of the rounds fail to parse, a third are unreachable, and no
@@ -135,6 +136,7 @@ def test_an_euler_run_adds_the_table_4_layout():
     assert "| euler (scripted) [euler] | 45.0" in render_markdown([t4])
 
 
+@pytest.mark.proc
 def test_report_refuses_a_folder_without_results(tmp_path):
     with pytest.raises(ConfigError, match="not an `rmdata eval` run folder"):
         load_results(tmp_path)

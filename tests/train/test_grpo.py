@@ -30,10 +30,8 @@ from rmdata.train.rollouts import Rollout, reward, turn_format_score
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory) -> Path:
-    from rmdata.testing.tiny_qwen import build_tiny_qwen25vl
-
-    return build_tiny_qwen25vl(tmp_path_factory.mktemp("model") / "tiny")
+def tiny(tiny_qwen) -> Path:
+    return tiny_qwen  # built once for the session (tests/conftest.py)
 
 
 @pytest.fixture(scope="module")
@@ -49,6 +47,8 @@ def _episode(rounds: int = 2, tag: str = "g"):
 
 
 # ------------------------------------------------------------------------------------------------ the server
+@pytest.mark.model
+@pytest.mark.proc
 def test_the_policy_server_batches_concurrent_requests_and_answers_like_openai(loaded):
     model, processor = loaded
     ep = _episode(1)
@@ -79,6 +79,7 @@ def test_the_policy_server_batches_concurrent_requests_and_answers_like_openai(l
 
 
 # ------------------------------------------------------------------------------------------------ sequences
+@pytest.mark.model
 def test_the_training_mask_is_exactly_the_policys_turns(loaded):
     _, processor = loaded
     ep = _episode(2)
@@ -93,6 +94,7 @@ def test_the_training_mask_is_exactly_the_policys_turns(loaded):
     assert not any(piece in tok.decode(ids[mask]) for piece in user.split("\n") if len(piece) > 30)
 
 
+@pytest.mark.model
 def test_the_update_is_the_papers_objective_over_the_assistant_tokens(loaded):
     """update()'s gradient (logits kept at the assistant positions only) equals a hand computation from the full
     logits: minus the mean over rollouts of A times the mean over turns of each turn's mean token log-prob."""
@@ -189,6 +191,9 @@ def _grpo_cmd(tiny: Path, out: Path, *extra: str) -> list[str]:
 
 
 @pytest.mark.timeout(900)
+@pytest.mark.model
+@pytest.mark.proc
+@pytest.mark.sim
 def test_grpo_in_maniskill_runs_is_killed_and_resumes(tiny, tmp_path):
     out = tmp_path / "run"
     env = {**os.environ, TEST_PAUSE_ENV: "2", "PYTHONUNBUFFERED": "1"}
@@ -256,6 +261,7 @@ def test_grpo_in_maniskill_runs_is_killed_and_resumes(tiny, tmp_path):
     inspect_checkpoint(out / "final")  # what `rmdata eval --policy hf --policy-model OUT/final` loads
 
 
+@pytest.mark.model
 def test_lora_with_a_kl_to_the_base_policy(tiny):
     """LoRA trains adapters on the language model only; the KL's reference is the same model with its adapters
     off (0 at the start, where the adapters add nothing)."""

@@ -36,10 +36,8 @@ EPISODES = ("ep_000001.mcap", "ep_000002.mcap", "ep_000006.mcap")  # 4 rounds ea
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory) -> Path:
-    from rmdata.testing.tiny_qwen import build_tiny_qwen25vl
-
-    return build_tiny_qwen25vl(tmp_path_factory.mktemp("model") / "tiny")
+def tiny(tiny_qwen) -> Path:
+    return tiny_qwen  # built once for the session (tests/conftest.py)
 
 
 @pytest.fixture(scope="module")
@@ -93,6 +91,7 @@ def _assistant_texts(row: dict) -> list[str]:
             for m in row["messages"] if m["role"] == "assistant"]
 
 
+@pytest.mark.model
 def test_the_loss_mask_is_exactly_the_assistant_turns_with_their_folded_hints(trainer):
     trainer, dataset = trainer
     tok = trainer.processing_class.tokenizer
@@ -119,6 +118,7 @@ def test_the_loss_mask_is_exactly_the_assistant_turns_with_their_folded_hints(tr
     assert hinted == 3
 
 
+@pytest.mark.model
 def test_the_trainers_paper_loss_equals_a_hand_computation(trainer):
     trainer, dataset = trainer
     model = trainer.model
@@ -151,6 +151,7 @@ def _params(folder: Path) -> dict[str, torch.Tensor]:
     return out
 
 
+@pytest.mark.model
 def test_sft_lowers_the_loss_and_moves_the_weights_then_resumes(tiny, episodes, tmp_path):
     out = tmp_path / "sft"
     rec = recipe(tiny, episodes, out, max_steps=6, save_steps=3, global_batch=3, per_device_batch=1)
@@ -173,6 +174,7 @@ def test_sft_lowers_the_loss_and_moves_the_weights_then_resumes(tiny, episodes, 
     assert len(resumed.losses) == 6  # the log history of steps 1-3 comes back with the checkpoint
 
 
+@pytest.mark.model
 def test_lora_trains_adapters_on_the_language_model_only(tiny, episodes, tmp_path):
     rec = recipe(tiny, episodes, tmp_path / "lora", max_steps=2, lora={"r": 4, "alpha": 8, "dropout": 0.0})
     result = run_sft(rec)
@@ -200,6 +202,7 @@ def test_the_shipped_recipes_hold_the_papers_settings():
         load_sft_recipe("nope")
 
 
+@pytest.mark.model
 def test_the_cli_trains_and_says_what_it_did(tiny, episodes, tmp_path, capsys):
     code = main(["train", "sft", "--recipe", "sft_tiny_cpu", "--model", str(tiny), "--data", str(episodes),
                  "--output-dir", str(tmp_path / "cli"), "max_steps=2", "loss=trl"])

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from mcap.reader import make_reader
 
 from rmdata.cli.main import main
@@ -58,6 +59,7 @@ def test_info_plot_draws_the_folders_numbers(tmp_path, capsys):
     assert s["stages"]["pick_cube"]["sim"] == sum(r.timings.get("sim", 0.0) for r in rounds) / len(rounds)
 
 
+@pytest.mark.proc
 def test_the_view_cli_serves_and_explains_its_errors(tmp_path, capsys):
     import re
     import signal

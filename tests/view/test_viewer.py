@@ -17,6 +17,8 @@ from rmdata.view.index import EpisodeIndex
 from rmdata.view.overlay import box_corners, project
 from rmdata.view.server import make_server
 
+pytestmark = pytest.mark.sim  # every test reads the episodes collected in the real simulator below
+
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory) -> Path:
@@ -76,6 +78,7 @@ def test_the_index_lists_the_folder_and_rereads_only_what_changed(dataset, tmp_p
     assert index.reads == reads + 1 and "ep_000007.mcap" in keys2 and "ep_000002.mcap" not in keys2
 
 
+@pytest.mark.proc
 def test_the_api_and_its_refusals(server, dataset):
     base, _ = server
     listing = httpx.get(f"{base}/api/episodes").json()
@@ -129,6 +132,8 @@ def browser():
     b.quit()
 
 
+@pytest.mark.browser
+@pytest.mark.proc
 def test_the_pages_in_a_headless_browser(server, dataset, browser, tmp_path):
     from selenium.webdriver.common.by import By
     from selenium.webdriver.common.keys import Keys

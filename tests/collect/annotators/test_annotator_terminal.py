@@ -284,6 +284,7 @@ def _ws_send_text(s: socket.socket, text: str) -> None:
     s.sendall(head + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(data)))
 
 
+@pytest.mark.proc
 def test_live_view_serves_the_round_on_its_own_context(tmp_path: Path):
     import foxglove
     from mcap.reader import make_reader
@@ -354,6 +355,7 @@ def _answer(child, header: str, line: str | None) -> None:
 
 @pytest.mark.sim
 @FORK_OK
+@pytest.mark.proc
 def test_a_person_hints_accepts_undoes_redoes_and_quits(tmp_path: Path):
     out = tmp_path / "ds"
     pexpect, child = _spawn(out)
@@ -390,6 +392,7 @@ def test_a_person_hints_accepts_undoes_redoes_and_quits(tmp_path: Path):
 @pytest.mark.sim
 @FORK_OK
 @pytest.mark.parametrize("how", ["ctrl-c", "ctrl-d", "hangup"])
+@pytest.mark.proc
 def test_ctrl_c_eof_or_a_closed_terminal_keep_every_finished_episode(tmp_path: Path, how):
     out = tmp_path / "ds"
     pexpect, child = _spawn(out, episodes=3)

@@ -40,9 +40,9 @@ def _offline(monkeypatch):
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    """One tiny checkpoint for the module (a build costs seconds, mostly the transformers import)."""
-    return build_tiny_qwen25vl(tmp_path_factory.mktemp("models") / "tiny-qwen25vl")
+def tiny(tiny_qwen):
+    """The session's tiny checkpoint (tests/conftest.py: a build costs seconds, mostly the transformers import)."""
+    return tiny_qwen
 
 
 @pytest.fixture(scope="module")
@@ -64,6 +64,7 @@ def two_rounds() -> Conversation:
 
 
 # ---------------------------------------------------------------------- the tiny checkpoint
+@pytest.mark.model
 def test_tiny_checkpoint_is_small_deterministic_and_reloads(tiny, tmp_path):
     from transformers import AutoModelForImageTextToText, AutoProcessor
 
@@ -95,6 +96,7 @@ def test_tiny_checkpoint_is_small_deterministic_and_reloads(tiny, tmp_path):
 
 
 # ---------------------------------------------------------------------- the chat and the answer
+@pytest.mark.model
 def test_images_become_image_items_in_marker_order(teacher):
     conv = two_rounds()
     messages, images = teacher.chat(conv)
@@ -111,6 +113,7 @@ def test_images_become_image_items_in_marker_order(teacher):
     assert prompt.index("Front: ") < prompt.index("wrist: ") and prompt.endswith("<|im_start|>assistant\n")
 
 
+@pytest.mark.model
 def test_two_round_conversation_answers_deterministically(teacher):
     conv = two_rounds()
     first = teacher.respond(conv)
@@ -127,6 +130,7 @@ def test_two_round_conversation_answers_deterministically(teacher):
     assert all(isinstance(v, float) for v in call["metrics"].values())
 
 
+@pytest.mark.model
 def test_marker_image_mismatch_is_a_teacher_error(teacher):
     with pytest.raises(TeacherError, match="2 <image> marker"):
         teacher.respond(Conversation((Message("user", "<image> and <image>"),), (_image(0),)))
@@ -136,6 +140,7 @@ def test_marker_image_mismatch_is_a_teacher_error(teacher):
         teacher.respond(Conversation((Message("user", "<image>"),), (broken,)))
 
 
+@pytest.mark.model
 def test_sampling_is_reproducible_per_episode_and_leaves_torch_rng_alone(tiny):
     import torch
 
@@ -153,6 +158,7 @@ def test_sampling_is_reproducible_per_episode_and_leaves_torch_rng_alone(tiny):
                                         "top_p": 0.95, "top_k": 0, "seed": "episode"}
 
 
+@pytest.mark.model
 def test_checkpoint_sampling_defaults_do_not_leak_into_ours(tiny, tmp_path):
     import shutil
 
@@ -172,6 +178,7 @@ def test_checkpoint_sampling_defaults_do_not_leak_into_ours(tiny, tmp_path):
     assert len({sampler.respond(conv) for _ in range(3)}) > 1
 
 
+@pytest.mark.model
 def test_image_max_side_shrinks_frames(tiny):
     t = HFTeacher(tiny, device="cpu", max_new_tokens=1, image_max_side=64)
     assert t.decode_image(_image(0, 96, 128)).size == (64, 48)
@@ -183,6 +190,7 @@ def test_image_max_side_shrinks_frames(tiny):
 
 
 # ---------------------------------------------------------------------- identity
+@pytest.mark.model
 def test_identity_names_the_checkpoint_without_machine_paths(teacher, tiny):
     ident = teacher.identity()
     text = json.dumps(ident)  # what goes into every episode's metadata
@@ -225,6 +233,7 @@ def test_missing_or_wrong_folder_is_a_config_error(tmp_path, case, message):
         HFTeacher(path, device="cpu")
 
 
+@pytest.mark.model
 def test_corrupt_weights_are_a_config_error(tiny, tmp_path):
     import shutil
 
@@ -249,6 +258,7 @@ def test_corrupt_weights_are_a_config_error(tiny, tmp_path):
     ({"model": "M", "dtype": "int8"}, "dtype must be"),
     ({"model": "M", "image_max_side": 8}, "image_max_side"),
 ])
+@pytest.mark.model
 def test_bad_options_are_config_errors_before_loading(tiny, options, message):
     if options.get("model") == "M":
         options = {**options, "model": str(tiny)}
@@ -256,6 +266,7 @@ def test_bad_options_are_config_errors_before_loading(tiny, options, message):
         make_hf_teacher(**options)
 
 
+@pytest.mark.model
 def test_factory_takes_the_collectors_arguments(tiny):
     # What run_collect passes to every factory: seed, base_url=None, image_format, plus the parsed --teacher-option.
     t = make_hf_teacher(model=str(tiny), base_url=None, noise=0.0, seed=4, image_format="png",
@@ -263,6 +274,7 @@ def test_factory_takes_the_collectors_arguments(tiny):
     assert t.seed == 4 and t.identity()["sampling"]["max_new_tokens"] == 2
 
 
+@pytest.mark.proc
 def test_importing_the_teacher_is_light():
     # `rmdata --help` must stay fast: torch and transformers only when a teacher is built.
     code = ("import sys, rmdata.cli.main, rmdata.collect.teachers.hf, rmdata.testing; "
@@ -273,6 +285,7 @@ def test_importing_the_teacher_is_light():
 
 
 # ---------------------------------------------------------------------- in the collector
+@pytest.mark.model
 def test_episode_runs_its_rounds_and_feeds_parse_failures_back(teacher):
     sim = FakeStackSim()
     ep = run_episode(sim, teacher, NoAnnotator(), seed=0, max_rounds=3, episode_id="ep_hf")
@@ -292,6 +305,7 @@ def test_episode_runs_its_rounds_and_feeds_parse_failures_back(teacher):
         assert r.timings["teacher_completion_tokens"] >= 1 and r.timings["teacher_generate"] > 0
 
 
+@pytest.mark.model
 def test_failed_episodes_are_stored_with_the_teacher_identity(teacher, tmp_path):
     cfg = CollectConfig(episodes=1, out=tmp_path / "ds", max_rounds=2, keep_failed=True, progress=False)
     summary = run_collect(cfg, sim=FakeStackSim(), teacher=teacher, annotator=NoAnnotator())
@@ -301,6 +315,7 @@ def test_failed_episodes_are_stored_with_the_teacher_identity(teacher, tmp_path)
     assert len(ep.rounds) == 2 and ep.rounds[1].user_text.startswith("Your last answer could not be executed")
 
 
+@pytest.mark.model
 def test_registry_and_cli_know_the_hf_teacher(tiny, tmp_path, capsys):
     from rmdata.cli.main import main
     from rmdata.collect.teachers.registry import make_teacher

@@ -68,6 +68,7 @@ def sent_bodies(stub_proc) -> list[dict]:
 
 
 # ---------------------------------------------------------------------- replies
+@pytest.mark.proc
 def test_well_formed_reply_is_returned_and_parses(stub):
     s = stub([{"text": GOOD}])
     t = teacher(s)
@@ -81,6 +82,7 @@ def test_well_formed_reply_is_returned_and_parses(stub):
     assert t.calls == 1
 
 
+@pytest.mark.proc
 def test_malformed_reply_passes_through_as_text_for_the_collectors_parser(stub):
     s = stub([{"text": "I would move the arm somewhere. ACTION: np.array([1, 2])", "finish_reason": "length"}])
     t = teacher(s)
@@ -91,6 +93,7 @@ def test_malformed_reply_passes_through_as_text_for_the_collectors_parser(stub):
         parse_action(text)
 
 
+@pytest.mark.proc
 def test_separate_reasoning_is_kept_as_a_think_block(stub):
     s = stub([{"text": "ACTION: np.array([0, 0, 0.2, 0, 0, -1, 1, 0, 0, 0])", "reasoning": "the cube is left"}])
     text = teacher(s).respond(CONV)
@@ -98,6 +101,7 @@ def test_separate_reasoning_is_kept_as_a_think_block(stub):
 
 
 # ---------------------------------------------------------------------- faults and retries
+@pytest.mark.proc
 def test_slow_replies_time_out_are_retried_then_raise(stub):
     s = stub([{"delay": 3.0, "text": GOOD}] * 3)
     t = teacher(s, timeout=0.3, max_retries=2)
@@ -111,6 +115,7 @@ def test_slow_replies_time_out_are_retried_then_raise(stub):
     assert len(s.requests()) == 3
 
 
+@pytest.mark.proc
 def test_a_slow_reply_then_a_fast_one_succeeds(stub):
     s = stub([{"delay": 3.0, "text": "late"}, {"text": GOOD}])
     t = teacher(s, timeout=0.3)
@@ -118,6 +123,7 @@ def test_a_slow_reply_then_a_fast_one_succeeds(stub):
     assert t.last_call["attempts"] == 2 and len(t.last_call["faults"]) == 1
 
 
+@pytest.mark.proc
 def test_server_errors_and_dropped_connections_are_retried_and_recorded(stub):
     s = stub([{"status": 500}, {"drop": True}, {"status": 503, "message": "warming up"}, {"text": GOOD}])
     t = teacher(s, max_retries=3)
@@ -130,6 +136,7 @@ def test_server_errors_and_dropped_connections_are_retried_and_recorded(stub):
     assert t.last_call["attempts"] == 4 and t.last_call["metrics"]["faults"] == 3.0
 
 
+@pytest.mark.proc
 def test_retries_run_out_with_a_one_line_error_naming_server_model_status_attempts(stub):
     s = stub([{"status": 502}], cycle=True)
     t = teacher(s, max_retries=2)
@@ -141,6 +148,7 @@ def test_retries_run_out_with_a_one_line_error_naming_server_model_status_attemp
     assert len(s.requests()) == 3 and t.last_call["attempts"] == 3
 
 
+@pytest.mark.proc
 def test_429_retry_after_is_honoured(stub):
     s = stub([{"status": 429, "retry_after": 0.4}, {"text": GOOD}])
     t = teacher(s)
@@ -152,6 +160,7 @@ def test_429_retry_after_is_honoured(stub):
 
 @pytest.mark.parametrize("status,retried", [(400, False), (401, False), (404, False), (422, False),
                                             (408, True), (500, True), (504, True)])
+@pytest.mark.proc
 def test_which_statuses_are_retried(stub, status, retried):
     s = stub([{"status": status}, {"text": GOOD}])
     t = teacher(s)
@@ -184,6 +193,7 @@ def _decode(url: str) -> tuple[str, np.ndarray, bytes]:
     return head, cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_COLOR), raw
 
 
+@pytest.mark.proc
 def test_images_arrive_as_data_urls_in_marker_order(stub):
     rng = np.random.default_rng(0)
     a, b = (encode_image(rng.integers(0, 255, (12, 20, 3), dtype=np.uint8), "png") for _ in range(2))
@@ -202,6 +212,7 @@ def test_images_arrive_as_data_urls_in_marker_order(stub):
         assert head == "data:image/png;base64" and raw == img.data  # already png and small: sent untouched
 
 
+@pytest.mark.proc
 def test_images_over_the_cap_are_downscaled_and_reencoded(stub):
     rgb = np.zeros((48, 64, 3), np.uint8)
     rgb[:, :32] = (255, 0, 0)
@@ -220,6 +231,7 @@ def test_marker_and_image_counts_must_agree():
         t.respond(Conversation((Message("user", "<image>"),), ()))
 
 
+@pytest.mark.proc
 def test_sampling_extra_options_and_episode_seed_arrive_in_the_body(stub):
     s = stub([{"text": GOOD}] * 2)
     t = make_openai_teacher(s.url, "test-model", temperature=0.2, top_p=0.9, max_tokens=512, top_k=20,
@@ -236,6 +248,7 @@ def test_sampling_extra_options_and_episode_seed_arrive_in_the_body(stub):
                                         "repetition_penalty": 1.05, "seed": "episode"}
 
 
+@pytest.mark.proc
 def test_the_key_is_sent_as_bearer_and_shown_nowhere(stub, monkeypatch):
     monkeypatch.setenv("RMDATA_API_KEY", KEY)
     s = stub([{"status": 500, "echo_auth": True}, {"text": GOOD}, {"status": 401, "echo_auth": True}])
@@ -250,6 +263,7 @@ def test_the_key_is_sent_as_bearer_and_shown_nowhere(stub, monkeypatch):
     assert "Bearer <redacted>" in str(e.value)  # the server's echo, scrubbed
 
 
+@pytest.mark.proc
 def test_key_lookup_falls_back_only_from_the_default_variable(stub, monkeypatch):
     monkeypatch.setenv("OPENAI_API_KEY", KEY)
     s = stub([{"text": GOOD}] * 2)
@@ -293,6 +307,7 @@ def test_identity_names_the_server_not_the_secret(monkeypatch):
 
 
 # ---------------------------------------------------------------------- the stub itself
+@pytest.mark.proc
 def test_stub_lists_models_refuses_past_its_script_and_stops_on_sigterm(stub):
     s = stub([{"text": "one"}])
     with urllib.request.urlopen(s.url + "/models", timeout=5) as r:
@@ -305,6 +320,7 @@ def test_stub_lists_models_refuses_past_its_script_and_stops_on_sigterm(stub):
     assert s.proc.wait(5) == 0
 
 
+@pytest.mark.proc
 def test_stub_rejects_a_bad_script_clearly(tmp_path):
     with pytest.raises(ValueError, match="entry 0.*entry 1"):
         load_script([{"text": "a", "drop": True}, {"txt": "b"}])
@@ -323,6 +339,7 @@ def test_stub_rebuilds_the_rmdata_conversation_from_a_request():
 
 
 # ---------------------------------------------------------------------- a whole episode over HTTP
+@pytest.mark.proc
 def test_episode_on_the_fake_simulator_through_the_oracle_stub_matches_the_oracle(stub):
     s = stub(oracle=True)
     t = teacher(s)
@@ -343,6 +360,7 @@ def test_episode_on_the_fake_simulator_through_the_oracle_stub_matches_the_oracl
         assert len(urls) == r + 1 and all(u.startswith("data:image/jpeg;base64,") for u in urls)
 
 
+@pytest.mark.proc
 def test_run_collect_builds_the_openai_teacher_from_its_config_and_stores_call_metrics(stub, tmp_path):
     import rmdata
     from rmdata.collect.collector import run_collect
