@@ -3,7 +3,8 @@
 ``collector.py`` (``run_collect``: plans the seeds, picks an executor, gathers the results) sits over the executor
 seam (``executor.py``: ``InProcessExecutor``; ``pool.py``: ``ProcessPoolExecutor`` with ``cpu_slots.py``), which
 runs one episode at a time (``episode.py``: ``run_episode``) with the seams ``config.py`` builds, and reports in
-``summary.py``'s records. ``teachers/`` and ``annotators/`` are the two seams the loop talks to, one registry each.
+``summary.py``'s records. ``teachers/`` and ``annotators/`` are the two seams the loop talks to, one registry each
+(``registry.py``: the one lookup both use, with an error naming the choices).
 ``replay.py`` (``replay_episode``) runs a recorded episode's goals again, the loop's simulator calls without its
 teacher and annotator, to check it reproduces or to re-render its frames; it imports nothing else of this package.
 
