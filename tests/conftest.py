@@ -47,11 +47,10 @@ def pytest_runtest_setup(item):
 
 
 def _keep_a_renderer(item):
-    # Once MuJoCo has rendered through EGL in a process, every later ManiSkill env whose SAPIEN renderer starts from
-    # nothing pays 3-5 s for its first picture (seen: 0.2 s -> 3.2-5.7 s per env, about 40 envs a run, whether
-    # earlier envs were closed or not) -- unless some ManiSkill env object is still referenced. So before the first
-    # simulator test one small env is made, closed, and kept referenced for the session. It costs what the first
-    # ManiSkill env of the run would have cost anyway.
+    # When no ManiSkill env object is referenced any more, SAPIEN's renderer is torn down, and the next env starts it
+    # from nothing: 3.5 s for its first picture instead of 0.5 s (measured in a plain script, with or without
+    # MuJoCo before it; about 40 envs a run). So before the first simulator test one small env is made, closed, and
+    # kept referenced for the session. It costs what the first ManiSkill env of the run would have cost anyway.
     if not _renderer_keeper and item.get_closest_marker("sim"):
         from rmdata.sim.tasks import get_task
 
