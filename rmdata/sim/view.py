@@ -10,7 +10,7 @@ so the loop hands it these notes beside the image (``Conversation.seen``) and st
 frame is said: a hider must stand in front of the part by ``IN_FRONT`` (two touching parts at one depth do not
 hide each other), and cover more of its outline than the share that marks a table row as occluded.
 
-Pure numpy and scipy's morphology on pixels: no simulator is imported here.
+Pure numpy and OpenCV's morphology on pixels: no simulator is imported here.
 """
 
 from __future__ import annotations

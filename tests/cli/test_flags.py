@@ -285,3 +285,15 @@ def test_a_plan_is_a_frozen_copy_that_crosses_processes(tmp_path: Path):
     back = pickle.loads(pickle.dumps(plan))  # a spawned worker's copy: the task's factory is found by name
     assert back.cfg == plan.cfg and back.entry is plan.entry and back.out == plan.out
     assert plan.derive(workers=3).cfg.workers == 3 and plan.derive(out=tmp_path / "x").out == tmp_path / "x"
+
+
+def test_teacher_options_parse_json_values_else_strings():
+    assert flags.parse_key_values(["temperature=0.2", "top_k=20", 'stop=["</answer>"]', "name=qwen",
+                                   "send_seed=true"], "--teacher-option") == {
+        "temperature": 0.2, "top_k": 20, "stop": ["</answer>"], "name": "qwen", "send_seed": True}
+    for bad in (["temperature"], ["=1"]):
+        with pytest.raises(ConfigError):
+            flags.parse_key_values(bad, "--teacher-option")
+    for own in (["seed=3"], ["model=x"]):  # a key with a flag of its own: refused by the config's check
+        with pytest.raises(ConfigError, match="has its own flag"):
+            validate_config(CollectConfig(teacher_options=flags.parse_key_values(own, "--teacher-option")))

@@ -341,7 +341,6 @@ class OpenAITeacher:
 # ---------------------------------------------------------------------- construction from the collector / CLI
 _CTOR_KEYS = ("api_key_env", "temperature", "top_p", "max_tokens", "send_seed", "timeout", "max_retries", "backoff",
               "backoff_max", "retry_after_max", "image_format", "image_max_side", "jpeg_quality", "include_reasoning")
-_FACTORY_KEYS = ("noise", "seed", "base_url", "model")
 
 
 def make_openai_teacher(base_url: str | None = None, model: str | None = None, noise: float = 0.0, seed: int = 0,
@@ -361,20 +360,3 @@ def make_openai_teacher(base_url: str | None = None, model: str | None = None, n
         return OpenAITeacher(base_url, model, extra_body=extra, **known)
     except TypeError as e:  # a wrongly typed option value
         raise ConfigError(f"openai teacher: {e}") from None
-
-
-def parse_teacher_options(items: list[str] | None) -> dict[str, Any]:
-    """``["temperature=0.2", "top_k=20", "stop=[\\"</answer>\\"]"]`` -> dict; values are JSON, else strings."""
-    out: dict[str, Any] = {}
-    for item in items or ():
-        key, sep, value = item.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise ConfigError(f"--teacher-option takes KEY=VALUE, not {item!r}")
-        if key in _FACTORY_KEYS:
-            raise ConfigError(f"--teacher-option cannot set {key!r}: it has its own flag")
-        try:
-            out[key] = json.loads(value)
-        except ValueError:
-            out[key] = value
-    return out

@@ -17,7 +17,7 @@ import pytest
 
 from rmdata.collect.annotators.base import NoAnnotator
 from rmdata.collect.episode import run_episode
-from rmdata.collect.teachers.openai import OpenAITeacher, make_openai_teacher, parse_teacher_options
+from rmdata.collect.teachers.openai import OpenAITeacher, make_openai_teacher
 from rmdata.collect.teachers.oracle import ScriptedTeacher
 from rmdata.dialogue.action import parse_action
 from rmdata.errors import ActionParseError, ConfigError, TeacherError
@@ -288,14 +288,6 @@ def test_bad_configuration_is_a_config_error(options, needle):
     with pytest.raises(ConfigError, match=needle.replace("(", r"\(").replace(")", r"\)")):
         make_openai_teacher(**options)
 
-
-def test_teacher_options_parse_json_values_else_strings():
-    assert parse_teacher_options(["temperature=0.2", "top_k=20", 'stop=["</answer>"]', "name=qwen",
-                                  "send_seed=true"]) == {"temperature": 0.2, "top_k": 20, "stop": ["</answer>"],
-                                                         "name": "qwen", "send_seed": True}
-    for bad in (["temperature"], ["=1"], ["seed=3"], ["model=x"]):
-        with pytest.raises(ConfigError):
-            parse_teacher_options(bad)
 
 
 def test_identity_names_the_server_not_the_secret(monkeypatch):
