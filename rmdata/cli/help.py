@@ -45,6 +45,8 @@ warns, 1 when one does, 2 when the path is not a dataset folder. Files that do n
   unhinted_mistakes     recorded mistakes followed by no hint at all (informs)
   hint_taken_up         share of hinted rounds whose answer (as collected) quotes the hint or speaks of it (>= 90 %)
   hint_echo             folded turns that quote their hint again or speak of a hint, past the hint itself (0)
+  hint_voice            share of folded hint lines that say "you" or give an order, not the model's own voice
+                        (informs)
   repeat_after_failure  rounds that did not reach their goal followed by the same ACTION (1 mm, same gripper) (0)
   templates             reasoning sentences with numbers as # and vectors as [#]: distinct templates, and how
                         many cover half the sentences; warns when the top 10 cover more than 50 % (judged from

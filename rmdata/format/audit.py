@@ -31,6 +31,8 @@ listed and skipped. The thresholds are ``AuditConfig`` fields. The checks, by ke
   it (``audit_text.takes_up_hint``): the teacher read it. Threshold ≥ 90 %.
 - ``hint_echo``: folded turns that, past the hint opening their reasoning, quote it again or speak of a hint
   (``audit_text.echoes_hint``): self-talk about a hint the folded dialogue no longer holds. Threshold 0.
+- ``hint_voice``: share of folded hint lines (each the first line of the model's own reasoning) that say "you" or
+  open with an order (``audit_text.addresses_someone``): the annotator's voice, not the model's. INFO.
 - ``repeat_after_failure``: unreached rounds followed by the same ACTION (1 mm, same gripper). Threshold 0.
 - ``templates``: the reasoning of every folded assistant turn cut into sentences, numbers as ``#`` and vectors as
   ``[#]``: distinct templates per sentence, and how many templates make up half of all sentences. WARN when the
@@ -56,6 +58,7 @@ from rmdata.dialogue.reasoning import GENERIC_KINDS, MISTAKE_HINT, hint_kind
 from rmdata.dialogue.representation import AXIS, Representation, get_representation, stated_target_in
 from rmdata.errors import ConfigError, EpisodeFormatError
 from rmdata.format.audit_text import (
+    addresses_someone,
     echoes_hint,
     format_problem,
     reasoning_of,
@@ -293,6 +296,8 @@ class _Tally:
         for r, m in zip(ep.rounds, turns if len(turns) == len(ep.rounds) else (), strict=False):
             if r.hint and r.hint.strip():
                 self.n["folded_hints"] += 1
+                if addresses_someone(r.hint):
+                    self.flag("hint_voice", f"{name} round {r.index}: {r.hint!r}")
                 if echoes_hint(m.text, r.hint):
                     self.flag("hint_echo", f"{name} round {r.index}: {r.hint!r}")
 
@@ -471,6 +476,8 @@ def _rows(t: _Tally, files: int, unreadable: list[FileProblem]) -> list[CheckRow
                    n["hinted"], at_least=cfg.hint_taken_up_min_share, why_na="no hints", flag="hint_ignored"),
         _count_row(t, "hint_echo", "folded turns that quote or speak of their hint again", "hint_echo",
                    n["folded_hints"], "folded hints", cfg.hint_echo_max, "no folded hints"),
+        _share_row(t, "hint_voice", "folded hint lines that speak to someone or give an order", n["hint_voice"],
+                   n["folded_hints"], info=True, why_na="no folded hints", flag="hint_voice"),
         _count_row(t, "repeat_after_failure", "same ACTION after a failed one", "repeat", n["failures"],
                    "unreached rounds", cfg.repeat_max, "no unreached round is followed by another"),
         _template_row(t),

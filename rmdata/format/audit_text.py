@@ -46,6 +46,19 @@ def sentence_templates(reasoning: str) -> list[str]:
 _HINT_REPLY_RE = re.compile(r"\bhints?\b|\byou (?:said|say|told|pointed out)\b|\bas (?:you|told)\b", re.I)
 
 
+# A folded hint line opens the model's own reasoning: one that speaks to someone ("you read...") or gives an order
+# ("Turn the fingers: ...") teaches the model to open its thinking in the annotator's voice.
+_ADDRESS_RE = re.compile(r"\byou(?:r|rs|rself|'re|'ve|'ll)?\b", re.I)
+_ORDER_RE = re.compile(r"^\s*(?:please\s+)?(?:turn|choose|move|close|open|lower|raise|go|push|pull|release|grasp|try|"
+                       r"keep|rotate|aim|put|place|lift|stop|use|check|don't|do not)\b", re.I)
+
+
+def addresses_someone(line: str) -> bool:
+    """Whether a hint, as the first line of a folded turn, is not the model's own voice: second person, or an
+    order."""
+    return bool(_ADDRESS_RE.search(line) or _ORDER_RE.search(line))
+
+
 def refers_to_image(reasoning: str) -> bool:
     return bool(_IMAGE_RE.search(reasoning))
 
@@ -66,5 +79,6 @@ def echoes_hint(folded: str, hint: str) -> bool:
     return hint in rest or bool(_HINT_REPLY_RE.search(rest))
 
 
-__all__ = ["echoes_hint", "format_problem", "reasoning_of", "refers_to_image", "sentence_templates",
+__all__ = ["addresses_someone", "echoes_hint", "format_problem", "reasoning_of", "refers_to_image",
+           "sentence_templates",
            "takes_up_hint"]

@@ -38,7 +38,7 @@ ACROSS_HANDLE = [S, -S, 0.0]  # perpendicular to make_scene's handle, whose long
 ALONG_HANDLE = [S, S, 0.0]
 CHECKS = ["files", "format", "target", "below_table", "grasp_axis", "standalone", "axis_jumps", "size_jumps",
           "generic_hints", "mistake_named", "praise_after_mistake", "unhinted_mistakes", "hint_taken_up",
-          "hint_echo", "repeat_after_failure", "templates", "image_mentions"]
+          "hint_echo", "hint_voice", "repeat_after_failure", "templates", "image_mentions"]
 
 
 def answer(action: GoalPose, stated_position=None, hint: str | None = None) -> str:
@@ -301,6 +301,18 @@ def test_the_templates_warn_when_few_cover_most_sentences(tmp_path):
     # Three sentences in each of four turns, plus the one hint folded in (folding drops the answer's quote of it);
     # the target lines differ only in the gripper word.
     assert t.counts["sentences"] == 13 and t.counts["templates"] == 5 and t.counts["half_cover"] == 2
+
+
+@pytest.mark.parametrize("hint, counted", [
+    ("Lower onto the mug/handle now.", 1),  # an order
+    ("You are 3 cm too high above the mug/handle.", 1),  # spoken to someone
+    ("I am 3 cm too high above the mug/handle, so I go lower.", 0),  # the model's own voice
+])
+def test_hint_voice_counts_folded_hint_lines_in_the_annotators_voice(tmp_path, hint, counted):
+    ep = with_round(clean_episode(), 1, hint=hint)
+    row = next(c for c in audit(dataset(tmp_path, ep)).checks if c.key == "hint_voice")
+    assert row.verdict == INFO and row.counts["count"] == counted and row.counts["of"] == 1
+    assert len(row.examples) == counted and (not counted or hint in row.examples[0])
 
 
 def test_text_helpers():
