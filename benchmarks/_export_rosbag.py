@@ -148,7 +148,7 @@ def _plain_export(episodes: list[Any], out: Path, ts: Any) -> int:
                 write("/rmdata/user", t, dumps({"round": r.index, "text": r.user_text, "hint": r.hint,
                                                 "feedback": r.feedback, "started": r.started, "image": desc}))
                 if r.hint is not None:
-                    write("/rmdata/hint", t, dumps({"round": r.index, "hint": r.hint}))
+                    write("/rmdata/hint", t, dumps({"round": r.index, "hint": r.hint, "self_talk": r.hint_self_talk}))
                 write("/rmdata/assistant", t, dumps({"round": r.index, "text": r.assistant_text,
                                                      "mistake": r.teacher_mistake}))
                 write("/rmdata/action", t, dumps({"round": r.index, "action": None if a is None else a.to_dict(),

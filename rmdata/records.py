@@ -229,6 +229,19 @@ class Round:
     # see NOISE_KINDS in rmdata.collect.teachers.oracle); None: none made, or none the teacher can tell. Exports can
     # mask such turns from the loss, audits count them.
     teacher_mistake: str | None = None
+    # The hint's second form: the model's own self-talk (first person, what it now sees it got wrong and what the
+    # table says), folded into the answer in place of ``hint``; None: the hint folds as typed.
+    hint_self_talk: str | None = None
+
+
+@dataclass(frozen=True)
+class Hint:
+    """A hint in its two forms: ``text``, what the annotator says (the teacher reads it in the unfolded dialogue),
+    and ``self_talk``, the same content as the model's own reasoning, which folding puts at the top of the answer
+    (None: fold ``text`` as typed, the paper's [u_t, a_{t+1}])."""
+
+    text: str
+    self_talk: str | None = None
 
 
 IMAGE_MARKER = "<image>"
@@ -239,24 +252,29 @@ class Message:
     """One chat message. Each ``<image>`` marker in ``text`` stands for one image, in order.
 
     ``hint`` is set on a user message whose text ends with an annotator's hint (exactly that text), so that
-    ``fold_hints`` can move it into the next assistant turn.
+    ``fold_hints`` can move it into the next assistant turn; ``fold``, when set, is what goes there instead: the
+    hint's self-talk form (``Hint.self_talk``).
     """
 
     role: str  # "user" | "assistant"
     text: str
     hint: str | None = None
+    fold: str | None = None
 
     @property
     def n_images(self) -> int:
         return self.text.count(IMAGE_MARKER)
 
     def to_dict(self) -> dict:
-        return {"role": self.role, "text": self.text, "hint": self.hint}
+        # "fold" only where there is one, so that files without self-talk read and write as before.
+        d = {"role": self.role, "text": self.text, "hint": self.hint}
+        return d if self.fold is None else {**d, "fold": self.fold}
 
     @classmethod
     def from_dict(cls, d: dict) -> Message:
-        hint = d.get("hint")
-        return cls(str(d["role"]), str(d["text"]), None if hint is None else str(hint))
+        hint, fold = d.get("hint"), d.get("fold")
+        return cls(str(d["role"]), str(d["text"]), None if hint is None else str(hint),
+                   None if fold is None else str(fold))
 
 
 @dataclass(frozen=True)

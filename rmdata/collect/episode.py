@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import time
 from datetime import UTC, datetime
+from typing import Protocol
 
 from rmdata.collect.annotators.base import Annotator, Command, EpisodeDropped, RoundContext, RoundView
 from rmdata.collect.cpu_slots import CpuSlot
@@ -14,7 +15,7 @@ from rmdata.collect.teachers.base import Teacher
 from rmdata.dialogue.folding import fold_hints
 from rmdata.dialogue.representation import AXIS, Representation
 from rmdata.errors import ActionParseError, RmdataError, TeacherError
-from rmdata.records import Conversation, Episode, EpisodeMeta, Message, Round
+from rmdata.records import Conversation, Episode, EpisodeMeta, Hint, Message, Round
 from rmdata.sim.simulator import Simulator, can_rewind, encode_image
 from rmdata.version import __version__
 
@@ -30,10 +31,31 @@ def _feedback(parse_error: str | None, outcome) -> str | None:
     return None
 
 
+class HintRewriter(Protocol):
+    """Turns a typed hint into the model's first-person self-talk (``--fold-rewrite``); None when it failed."""
+
+    def rewrite(self, hint: str) -> str | None: ...
+
+    def identity(self) -> dict: ...
+
+
+def _two_forms(hint: str | Hint | None, rewriter: HintRewriter | None, tally: dict) -> tuple[str | None, str | None]:
+    """(what the annotator said, its self-talk form or None): a typed hint is rewritten when a rewriter is given,
+    and kept as typed (counted) when the rewrite fails."""
+    if isinstance(hint, Hint):
+        return hint.text, hint.self_talk
+    if not hint or not hint.strip() or rewriter is None:
+        return hint, None
+    tally["asked"] += 1
+    self_talk = rewriter.rewrite(hint)
+    tally["failed"] += self_talk is None
+    return hint, self_talk
+
+
 def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed: int, max_rounds: int,
                 episode_id: str, image_format: str = "jpeg", main_part: str | None = None,
                 cpu_slot: CpuSlot | None = None, representation: Representation = AXIS,
-                end_on_parse_error: bool = False) -> Episode:
+                end_on_parse_error: bool = False, rewriter: HintRewriter | None = None) -> Episode:
     """Run one episode to success or ``max_rounds`` and return it (kept or not is the caller's choice).
 
     ``main_part`` names the part the task manipulates, for the annotator; a simulator whose state() carries
@@ -50,6 +72,11 @@ def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed:
     representation, or its Euler ablation).
     ``end_on_parse_error``: an answer whose ACTION does not parse ends the episode as failed (GRPO's rollouts: such a
     trajectory gets reward 0) instead of a next round that tells the teacher why.
+    ``rewriter``: typed hints (a person's) get a self-talk form from it, folded in their place; an annotator's
+    ``Hint`` that brings its own is left as it is. The counts go into ``meta.annotator["rewrite"]``.
+
+    The scene after each move is computed once: the annotator judges the move on it, and the next round's prompt
+    shows it, so that a hint's numbers are those of the table it is read with.
     """
     t_start = time.perf_counter()
     created = datetime.now(UTC).isoformat(timespec="seconds")
@@ -68,8 +95,12 @@ def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed:
     images = []
     seen: list[tuple[str, ...]] = []  # per image, what it shows beyond the table (for teachers that read no pixels)
     rounds: list[Round] = []
-    # Per kept round, what it takes to run it again: (snapshot, observation, state, hint, feedback, len(messages)).
+    # Per kept round, what it takes to run it again: (snapshot, observation, state, hint, its self-talk, feedback,
+    # len(messages)).
     checkpoints: list[tuple] = []
+    rewrites = {"asked": 0, "failed": 0}
+    scene_next = None  # the scene after the last move, computed for its annotator: this round's scene
+    self_talk = None
     tries: dict[int, int] = {}  # round index -> how often it was run (redo/undo run one again)
     undone = 0
     verdict: str | None = None
@@ -79,13 +110,13 @@ def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed:
     r = 0
     while r < max_rounds:
         if rewind:
-            checkpoints.append((sim.snapshot(), obs, state, hint, feedback, len(messages)))
+            checkpoints.append((sim.snapshot(), obs, state, hint, self_talk, feedback, len(messages)))
         tries[r] = tries.get(r, 0) + 1
         tm = dict.fromkeys(TIMING_KEYS, 0.0)
         started = time.time()
         t = time.perf_counter()
-        scene = sim.scene(obs)
-        tm["scene"] = time.perf_counter() - t
+        scene, t_scene = scene_next if scene_next is not None else (sim.scene(obs), None)
+        tm["scene"] = t_scene if t_scene is not None else time.perf_counter() - t
         t = time.perf_counter()
         image = encode_image(obs.rgb, image_format, camera=obs.camera, intrinsic=obs.intrinsic,
                              extrinsic=obs.extrinsic)
@@ -93,7 +124,7 @@ def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed:
                 else representation.round_prompt(scene, feedback, hint))
         if r == 0 and hint:  # a hint can only follow a round
             text = f"{text}\n\n{hint}"
-        messages.append(Message("user", text, hint=hint))
+        messages.append(Message("user", text, hint=hint, fold=self_talk if hint else None))
         images.append(image)
         seen.append(scene.seen)
         tm["prompt"] = time.perf_counter() - t
@@ -136,13 +167,16 @@ def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed:
             obs = sim.observe()
             tm["render"] = obs.timings.get("render", 0.0)
         t = time.perf_counter()
+        after = sim.scene(obs)
+        scene_next = (after, time.perf_counter() - t)
+        t = time.perf_counter()
         state_after = sim.state()
         ctx = RoundContext(task=sim.task.name, instruction=instruction, round_index=r, scene=scene,
                            assistant_text=answer, action=action, parse_error=parse_error, outcome=outcome,
-                           state_before=state, state_after=state_after, main_part=main_part)
+                           state_before=state, state_after=state_after, main_part=main_part, scene_after=after)
         if interactive:  # a person judges the move by what it did: the frame and the scene after it
             ctx = RoundView(**vars(ctx), frame=encode_image(obs.rgb, image_format, camera=obs.camera),
-                            scene_after=sim.scene(obs), episode_id=episode_id, seed=int(seed),
+                            episode_id=episode_id, seed=int(seed),
                             max_rounds=max_rounds, attempt=tries[r], can_go_back=rewind)
         next_hint = annotator.hint(ctx)
         tm["annotate"] = time.perf_counter() - t
@@ -152,8 +186,9 @@ def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed:
                     raise RmdataError(f"the annotator asked for /{next_hint.name}, but {type(sim).__name__} "
                                       "cannot restore an earlier state")
                 back = r if next_hint.name == "redo" else max(0, r - 1)
-                snap, obs, state, hint, feedback, n_messages = checkpoints[back]
+                snap, obs, state, hint, self_talk, feedback, n_messages = checkpoints[back]
                 sim.restore(snap)
+                scene_next = None  # the restored observation's scene is computed afresh
                 undone += r + 1 - back
                 del checkpoints[back:], rounds[back:], images[back:], seen[back:], messages[n_messages:]
                 r = back
@@ -165,7 +200,8 @@ def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed:
         rounds.append(Round(index=r, user_text=text, image=image, scene=scene, hint=hint, assistant_text=answer,
                             action=action, parse_error=parse_error, outcome=outcome, timings=tm, started=started,
                             feedback=feedback if r else None,
-                            teacher_mistake=str(mistake) if mistake else None))
+                            teacher_mistake=str(mistake) if mistake else None,
+                            hint_self_talk=self_talk if hint else None))
         if verdict is not None:
             success = verdict == "success"
             failure = "" if success else f"marked failed by the annotator in round {r + 1}"
@@ -176,12 +212,15 @@ def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed:
         if parse_error and end_on_parse_error:
             failure = f"round {r + 1}: the ACTION did not parse ({parse_error})"
             break
-        hint, feedback, state = next_hint, _feedback(parse_error, outcome), state_after
+        hint, self_talk = _two_forms(next_hint, rewriter, rewrites)
+        feedback, state = _feedback(parse_error, outcome), state_after
         r += 1
     timings = {k: sum(rd.timings.get(k, 0.0) for rd in rounds) for k in TIMING_KEYS}
     timings["reset"] = t_reset
     timings["total"] = time.perf_counter() - t_start
     annotator_id = annotator.identity()
+    if rewriter is not None:
+        annotator_id = {**annotator_id, "rewrite": {**rewriter.identity(), **rewrites}}
     if interactive:
         # The person's verdict beside the simulator's own flag, so that a dataset can keep or drop the episodes a
         # person called successful against the simulator.

@@ -6,6 +6,11 @@ turn's reasoning, so that the kept dialogue reads as the model's own self-talk: 
 every folded turn keeps the base prompt's ``<think>...</think><answer>...</answer>`` format. The unfolded dialogue is
 kept beside it.
 
+A hint has two forms (``rmdata.records.Hint``): what the annotator said, which the teacher read, and its self-talk,
+the same content in the model's own voice ("I read the cube's y as 0.010, but the table gives -0.025"). Where a
+message carries the self-talk (``Message.fold``), that is the line folded; a person's hint without one folds as
+typed.
+
 A teacher that read the hint often quotes it back ('The hint says: "Move over the cube first." I ...'). Folded, that
 quote would repeat the line just above it and speak of a hint the dialogue no longer holds, which a model trained on
 it learns to imitate; so folding drops a sentence that is only such a quote of the hint (a short lead-in, then the
@@ -45,29 +50,31 @@ def _drop_quote(hint: str, text: str) -> str:
     return "".join(out) + text[at:]
 
 
-def fold_into(hint: str, answer: str) -> str:
+def fold_into(hint: str, answer: str, quoted: str | None = None) -> str:
     """``answer`` with ``hint`` as the first line of its reasoning: right after its opening ``<think>`` (leading
     blanks before the tag are dropped), or, for an answer that does not open with ``<think>`` (a teacher that broke
-    the format), before the whole text. A sentence of the answer that only quotes the hint is dropped (see above).
+    the format), before the whole text. A sentence of the answer that only quotes the hint is dropped (see above);
+    ``quoted`` is the form the teacher read and may have quoted, when another form (the self-talk) is folded.
 
     >>> fold_into("Too low.", "<think>\\nRaise it.</think>\\n<answer>ACTION: ...</answer>")
     '<think>\\nToo low.\\nRaise it.</think>\\n<answer>ACTION: ...</answer>'
     """
+    said = quoted if quoted is not None else hint
     m = _THINK_OPEN.match(answer)
     if not m:
-        return f"{hint}\n{_drop_quote(hint, answer)}"
-    rest = _drop_quote(hint, answer[m.end():])
+        return f"{hint}\n{_drop_quote(said, answer)}"
+    rest = _drop_quote(said, answer[m.end():])
     return f"<think>\n{hint}\n{rest[1:] if rest.startswith(chr(10)) else rest}"
 
 
 def fold_hints(messages: Sequence[Message]) -> tuple[Message, ...]:
     """Move every user message's ``hint`` (the trailing text of that message) into the next assistant turn, as the
-    first line of its reasoning (``fold_into``).
+    first line of its reasoning (``fold_into``): its self-talk form (``Message.fold``) where it has one.
 
     A hint on the last user message, with no assistant turn after it, is dropped with its user text kept clean.
     """
     out: list[Message] = []
-    pending: str | None = None
+    pending: tuple[str, str] | None = None  # (what is folded, what the teacher read)
     for m in messages:
         if m.role == "user":
             text = m.text
@@ -76,12 +83,12 @@ def fold_hints(messages: Sequence[Message]) -> tuple[Message, ...]:
                 if not text.rstrip().endswith(hint):
                     raise RmdataError(f"a user message's hint {m.hint!r} is not at the end of its text")
                 text = text.rstrip()[: -len(hint)].rstrip()
-                pending = hint
+                pending = ((m.fold or "").strip() or hint, hint)
             else:
                 pending = None
             out.append(Message("user", text))
         elif m.role == "assistant":
-            text = fold_into(pending, m.text) if pending else m.text
+            text = fold_into(pending[0], m.text, quoted=pending[1]) if pending else m.text
             out.append(Message("assistant", text))
             pending = None
         else:

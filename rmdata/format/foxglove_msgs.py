@@ -263,7 +263,8 @@ def round_times_ns(episode: Episode) -> list[int]:
 _STR, _INT, _NUM, _OBJ = {"type": "string"}, {"type": "integer"}, {"type": "number"}, {"type": "object"}
 _OPT_STR, _OPT_OBJ = {"type": ["string", "null"]}, {"type": ["object", "null"]}
 _MSG_LIST = {"type": "array", "items": {"type": "object", "required": ["role", "text", "hint"],
-                                        "properties": {"role": _STR, "text": _STR, "hint": _OPT_STR}}}
+                                        "properties": {"role": _STR, "text": _STR, "hint": _OPT_STR,
+                                                       "fold": _OPT_STR}}}
 # intrinsic (9 numbers, K row-major) and extrinsic (12, world-to-camera [R | t] row-major): optional, absent in files
 # written before they were recorded and for cameras of unknown calibration.
 _NUMS = {"type": "array", "items": _NUM}
@@ -276,14 +277,15 @@ JSON_CHANNELS: dict[str, tuple[str, dict[str, Any]]] = {
                         "image": _IMAGE_DESC}),
     # mistake: the kind of mistake the teacher made in this turn's reasoning, when it says (the scripted oracle's noise)
     ASSISTANT: ("AssistantTurn", {"round": _INT, "text": _STR, "mistake": _OPT_STR}),
-    HINT: ("Hint", {"round": _INT, "hint": _STR}),
+    # self_talk: the hint's form folded into the answer, the model's own voice (rmdata.records.Hint)
+    HINT: ("Hint", {"round": _INT, "hint": _STR, "self_talk": _OPT_STR}),
     ACTION: ("Action", {"round": _INT, "action": _OPT_OBJ, "parse_error": _OPT_STR}),
     OUTCOME: ("Outcome", {"round": _INT, "outcome": _OPT_OBJ,
                           "timings": {"type": "object", "additionalProperties": _NUM}}),
     SCENE: ("Scene", {"round": _INT, "scene": {"type": "object", "required": ["parts", "gripper"]}}),
     EPISODE: ("Episode", {"meta": _OBJ, "dialogue": _MSG_LIST, "folded": _MSG_LIST}),
 }
-OPTIONAL: dict[str, set[str]] = {ASSISTANT: {"mistake"}}
+OPTIONAL: dict[str, set[str]] = {ASSISTANT: {"mistake"}, HINT: {"self_talk"}}
 
 
 def schema_name(topic: str) -> str:
@@ -323,7 +325,7 @@ def round_json(r: Round) -> list[tuple[str, dict[str, Any]]]:
         (USER, {"round": r.index, "text": r.user_text, "hint": r.hint, "feedback": r.feedback,
                 "started": float(r.started), "image": desc})]
     if r.hint is not None:
-        out.append((HINT, {"round": r.index, "hint": r.hint}))
+        out.append((HINT, {"round": r.index, "hint": r.hint, "self_talk": r.hint_self_talk}))
     out += [
         (SCENE, {"round": r.index, "scene": r.scene.to_dict()}),
         (ASSISTANT, {"round": r.index, "text": r.assistant_text, "mistake": r.teacher_mistake}),
@@ -343,15 +345,16 @@ def episode_json(episode: Episode) -> dict[str, Any]:
 
 def round_from_json(msgs: dict[str, dict[str, Any]], image: Image | None) -> Round:
     """Inverse of ``round_json`` (``msgs`` maps each of ROUND_TOPICS to that round's, already schema-checked,
-    message); raises KeyError/ValueError/TypeError on malformed content."""
+    message, and HINT where the round has one); raises KeyError/ValueError/TypeError on malformed content."""
     u, a, act, out = msgs[USER], msgs[ASSISTANT], msgs[ACTION], msgs[OUTCOME]
+    self_talk = msgs[HINT].get("self_talk") if HINT in msgs else None
     return Round(
         index=int(u["round"]), user_text=u["text"], image=image, scene=SceneInfo.from_dict(msgs[SCENE]["scene"]),
         hint=u["hint"], assistant_text=a["text"],
         action=None if act["action"] is None else GoalPose.from_dict(act["action"]), parse_error=act["parse_error"],
         outcome=None if out["outcome"] is None else Outcome.from_dict(out["outcome"]),
         timings={k: float(v) for k, v in out["timings"].items()}, started=float(u["started"]),
-        feedback=u["feedback"], teacher_mistake=a.get("mistake"),
+        feedback=u["feedback"], teacher_mistake=a.get("mistake"), hint_self_talk=self_talk,
     )
 
 

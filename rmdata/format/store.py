@@ -40,6 +40,7 @@ from rmdata.format import foxglove_msgs as fm
 from rmdata.format.durable import fsync_path
 from rmdata.format.foxglove_msgs import (
     EPISODE,
+    HINT,
     IMAGE_TOPIC,
     JSON_CHANNELS,
     PARTS_TOPIC,
@@ -404,7 +405,10 @@ def _read(path: Path) -> tuple[Episode | None, list[str]]:
     try:
         for i in sorted(users):
             if all(i in js[t] for t in ROUND_TOPICS):
-                rounds.append(fm.round_from_json({t: js[t][i][1] for t in ROUND_TOPICS}, images.get(i)))
+                msgs = {t: js[t][i][1] for t in ROUND_TOPICS}
+                if i in js[HINT]:
+                    msgs[HINT] = js[HINT][i][1]
+                rounds.append(fm.round_from_json(msgs, images.get(i)))
         body = js[EPISODE][-1][1] if -1 in js[EPISODE] else {"dialogue": [], "folded": [], "meta": None}
         dialogue = tuple(Message.from_dict(d) for d in body["dialogue"])
         folded = tuple(Message.from_dict(d) for d in body["folded"])

@@ -79,7 +79,8 @@ def make_test_episode(n_rounds: int = 3, *, image_format: str = "png", with_hint
     """An episode of ``n_rounds`` rounds exercising every optional field.
 
     Round 1 (if present) has a parse error, so no action and no outcome; every other round has an action and an
-    outcome, the last one a success. With ``with_hints`` every even round opens with a hint. ``tag`` is put in every
+    outcome, the last one a success. With ``with_hints`` every even round opens with a hint (round 2's with a
+    self-talk form too). ``tag`` is put in every
     text, so that episodes written side by side can be told apart. ``started=None`` leaves ``Round.started`` 0
     (the store then derives times from the creation time).
     """
@@ -87,6 +88,7 @@ def make_test_episode(n_rounds: int = 3, *, image_format: str = "png", with_hint
     dialogue: list[Message] = []
     for i in range(n_rounds):
         hint = f"Move above the cube first {tag}#{i}." if with_hints and i % 2 == 0 else None
+        self_talk = f"I should be above the cube first {tag}#{i}." if hint and i == 2 else None
         user = f"{IMAGE_MARKER} Round {i} of {tag or 'the test'}: where next?"
         if hint:
             user = f"{user} {hint}"
@@ -104,9 +106,9 @@ def make_test_episode(n_rounds: int = 3, *, image_format: str = "png", with_hint
             action=action, parse_error="no ACTION line found" if bad else None, outcome=outcome,
             timings={"teacher_s": 1.25 + i, "sim_s": 0.5} if not bad else {"teacher_s": 0.75},
             started=0.0 if started is None else started + 2.5 * i,
-            feedback="Your last answer had no ACTION line." if i == 2 else None,
+            feedback="Your last answer had no ACTION line." if i == 2 else None, hint_self_talk=self_talk,
         ))
-        dialogue += [Message("user", user, hint), Message("assistant", answer)]
+        dialogue += [Message("user", user, hint, self_talk), Message("assistant", answer)]
     meta = EpisodeMeta(
         episode_id=episode_id, task=task, instruction=f"Pick up the cube {tag}".strip(), env_id="PickCube-v1",
         env_version="3.0.1", seed=42, reset_kwargs={"options": {"reconfigure": True}},

@@ -176,3 +176,25 @@ def test_a_quote_inside_a_longer_sentence_and_other_quotes_stay():
     assert fold_into("Go left.", kept) == "<think>\nGo left.\n" + kept[len("<think>"):]
     other = '<think>The hint says: "Go right." I go.</think><answer>A</answer>'  # not this round's hint
     assert fold_into("Go left.", other) == "<think>\nGo left.\n" + other[len("<think>"):]
+
+
+def test_the_self_talk_form_is_folded_and_the_typed_hint_is_never_lost():
+    typed = "You read the cube's y as 0.010; the table gives -0.025."
+    mine = "I read the cube's y as 0.010, but the table gives -0.025, so the gripper is 3.5 cm off in y."
+    answer = f'<think>\nThe hint says: "{typed}" I re-read the cube.\nDescend.</think>\n<answer>ACTION: x</answer>'
+    msgs = (Message("user", U1), Message("assistant", A1), Message("user", f"{U2_BODY}\n\n{typed}", hint=typed,
+                                                                     fold=mine), Message("assistant", answer))
+    folded = fold_hints(msgs)
+    # The self-talk opens the reasoning, and the quote of the typed form (which the teacher read) is dropped.
+    assert folded[3].text == f"<think>\n{mine}\nI re-read the cube.\nDescend.</think>\n<answer>ACTION: x</answer>"
+    assert folded[2].text == U2_BODY
+    assert msgs[2].hint == typed and msgs[2].fold == mine  # the unfolded dialogue keeps both forms
+    assert Message.from_dict(msgs[2].to_dict()) == msgs[2]
+
+
+def test_a_persons_hint_without_self_talk_folds_verbatim():
+    typed = "you are too far left, go right a bit"
+    msgs = (Message("user", U1), Message("assistant", A1), Message("user", f"{U2_BODY}\n\n{typed}", hint=typed),
+            Message("assistant", A2))
+    assert fold_hints(msgs)[3].text == folded_text(typed, A2)
+    assert "fold" not in msgs[2].to_dict()  # files without self-talk are written as before

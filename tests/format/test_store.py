@@ -89,6 +89,9 @@ def test_round_trip_every_field(tmp_path: Path, image_format: str, with_hints: b
     assert back.rounds[0].image.format == image_format
     assert back.rounds[1].parse_error and back.rounds[1].action is None and back.rounds[1].outcome is None
     assert [r.hint is not None for r in back.rounds] == ([True, False, True] if with_hints else [False] * 3)
+    # Both forms of a hint come back: the typed one and its self-talk (round 2's), None where it has none.
+    assert [r.hint_self_talk for r in back.rounds] == [r.hint_self_talk for r in ep.rounds]
+    assert (back.rounds[2].hint_self_talk is not None) == with_hints and back.rounds[0].hint_self_talk is None
     assert back.dialogue == ep.dialogue and back.folded == ep.folded
     assert back.meta == ep.meta
     assert not list(tmp_path.glob(".*.partial"))

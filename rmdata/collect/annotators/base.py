@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
-from rmdata.records import GoalPose, Image, Outcome, SceneInfo
+from rmdata.records import GoalPose, Hint, Image, Outcome, SceneInfo
 
 LOOP_COMMANDS = {  # what run_episode does with each
     "redo": "redo this round: the simulator goes back to before it, the teacher answers again",
@@ -39,14 +39,18 @@ class RoundContext:
     state_before: dict
     state_after: dict
     main_part: str | None = None  # the part the task manipulates
+    # The scene after the move, as the next round's table will show it (None: not computed): a hint's numbers are
+    # read off it, so that they are true of the table they are read with.
+    scene_after: SceneInfo | None = None
 
 
 class Annotator(Protocol):
     name: str
 
-    # A hint, or None. An interactive annotator (``interactive = True``: the terminal one) may also return a
-    # ``Command``: redo, undo, success, fail, skip, quit, which run_episode carries out.
-    def hint(self, ctx: RoundContext) -> str | None: ...
+    # A hint (a string, folded as typed, or a ``Hint`` with its self-talk form), or None. An interactive annotator
+    # (``interactive = True``: the terminal one) may also return a ``Command``: redo, undo, success, fail, skip,
+    # quit, which run_episode carries out.
+    def hint(self, ctx: RoundContext) -> str | Hint | None: ...
 
     def identity(self) -> dict: ...
 
@@ -87,7 +91,6 @@ class RoundView(RoundContext):
     """A RoundContext plus what a person needs to judge the move: what it did, and where the episode stands."""
 
     frame: Image | None = None  # the camera after the move: what the teacher will see next
-    scene_after: SceneInfo | None = None  # the scene after the move (None: as before, nothing moved)
     episode_id: str = ""
     seed: int = 0
     max_rounds: int = 0  # 0: unknown
