@@ -47,7 +47,7 @@ import json
 from collections import Counter, defaultdict
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from itertools import pairwise
 from pathlib import Path
 from typing import Any
@@ -57,6 +57,7 @@ import numpy as np
 from rmdata.dialogue.reasoning import GENERIC_KINDS, MISTAKE_HINT, hint_kind
 from rmdata.dialogue.representation import AXIS, Representation, get_representation, stated_target_in
 from rmdata.errors import ConfigError, EpisodeFormatError
+from rmdata.format.audit_rows import INFO, NA, PASS, WARN, CheckRow, Flags, count_row, na, pct, share_row
 from rmdata.format.audit_text import (
     addresses_someone,
     echoes_hint,
@@ -69,7 +70,6 @@ from rmdata.format.audit_text import (
 from rmdata.records import Episode, GoalPose, Part, Round
 from rmdata.scene.pose import direction_angle_deg
 
-PASS, WARN, INFO, NA = "PASS", "WARN", "INFO", "n/a"
 PROGRESS_MIN_FILES = 5  # fewer files read too fast for a bar to help
 # The target line prints 3 decimals, so a faithful line is up to half a millimetre off the ACTION.
 ROUNDING_M = 0.0005 + 1e-9
@@ -112,22 +112,6 @@ class AuditConfig:
     template_top_k: int = 10
     template_top_max_share: float = 0.50
     template_min_sentences: int = 200
-
-
-@dataclass(frozen=True)
-class CheckRow:
-    """One check. ``measured`` is the number compared with ``limit`` (None when n/a); ``value`` says it in words."""
-
-    key: str
-    title: str
-    verdict: str
-    value: str
-    threshold: str
-    measured: float | None = None
-    limit: float | None = None
-    detail: str = ""
-    counts: dict[str, Any] = field(default_factory=dict)
-    examples: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -248,22 +232,16 @@ def _nearest_part(parts: tuple[Part, ...], xy: np.ndarray, radius: float) -> Par
 
 
 # ------------------------------------------------------------------------------------------------ tallies
-class _Tally:
+class _Tally(Flags):
     """Everything the checks count, one episode at a time, so a large dataset never sits in memory."""
 
     def __init__(self, cfg: AuditConfig):
+        super().__init__(cfg.max_examples)
         self.cfg = cfg
-        self.n: Counter[str] = Counter()
-        self.examples: dict[str, list[str]] = defaultdict(list)
         self.hint_kinds: Counter[str] = Counter()
         self.templates: Counter[str] = Counter()
         self.worst_grasp_deg: float | None = None
         self.tasks: dict[str, Counter[str]] = defaultdict(Counter)
-
-    def flag(self, key: str, where: str) -> None:
-        self.n[key] += 1
-        if len(self.examples[key]) < self.cfg.max_examples:
-            self.examples[key].append(where)
 
     def add(self, ep: Episode, name: str) -> None:
         t = self.tasks[ep.meta.task]
@@ -411,77 +389,41 @@ def _unique_parts(parts: tuple[Part, ...]) -> dict[str, Part]:
 
 
 # ------------------------------------------------------------------------------------------------ rows
-def _pct(x: float) -> str:
-    return f"{100 * x:.1f} %"
-
-
-def _na(key: str, title: str, threshold: str, why: str) -> CheckRow:
-    return CheckRow(key, title, NA, "—", threshold, detail=why)
-
-
-def _count_row(t: _Tally, key: str, title: str, flag: str, of: int, of_what: str, limit: int,
-               why_na: str, detail: str = "", counts: dict | None = None) -> CheckRow:
-    if of == 0:
-        return _na(key, title, f"≤ {limit}", why_na)
-    n = t.n[flag]
-    return CheckRow(key, title, PASS if n <= limit else WARN, f"{n} of {of} {of_what}", f"≤ {limit}", float(n),
-                    float(limit), detail, {"flagged": n, "of": of, **(counts or {})}, tuple(t.examples[flag]))
-
-
-def _share_row(t: _Tally, key: str, title: str, num: int, den: int, *, at_most: float | None = None,
-               at_least: float | None = None, info: bool = False, why_na: str, detail: str = "",
-               counts: dict | None = None, flag: str = "") -> CheckRow:
-    limit = at_most if at_most is not None else at_least
-    threshold = "—" if info else (f"≤ {100 * at_most:g} %" if at_most is not None else
-                                  "= 100 %" if at_least == 1.0 else f"≥ {100 * (at_least or 0.0):g} %")
-    if den == 0:
-        return _na(key, title, threshold, why_na)
-    share = num / den
-    if info:
-        verdict = INFO
-    elif at_most is not None:
-        verdict = PASS if share <= at_most + 1e-12 else WARN
-    else:
-        verdict = PASS if share >= (at_least or 0.0) - 1e-12 else WARN
-    return CheckRow(key, title, verdict, f"{_pct(share)} ({num}/{den})", threshold, share, limit, detail,
-                    {"count": num, "of": den, **(counts or {})}, tuple(t.examples[flag]) if flag else ())
-
-
 def _rows(t: _Tally, files: int, unreadable: list[FileProblem]) -> list[CheckRow]:
     cfg, n = t.cfg, t.n
     rows = [
-        _share_row(t, "files", "episode files that load", files - len(unreadable), files,
+        share_row(t, "files", "episode files that load", files - len(unreadable), files,
                    at_least=1.0, why_na="no episode files"),
-        _share_row(t, "format", "folded turns in <think>/<answer> format", n["turns"] - n["format_bad"], n["turns"],
+        share_row(t, "format", "folded turns in <think>/<answer> format", n["turns"] - n["format_bad"], n["turns"],
                    at_least=cfg.format_min_share, why_na="no assistant turns", flag="format_bad"),
-        _count_row(t, "target", "target line disagrees with ACTION", "target_bad", n["stated"],
+        count_row(t, "target", "target line disagrees with ACTION", "target_bad", n["stated"],
                    "stated targets", cfg.target_max,
                    f"no turn states a target line ({n['actions']} ACTIONs)",
                    f"{n['no_target']} of {n['actions']} ACTIONs have no target line",
                    {"actions": n["actions"], "no_target": n["no_target"]}),
-        _count_row(t, "below_table", "ACTION below the table (z < 0)", "below_table", n["actions"], "ACTIONs",
+        count_row(t, "below_table", "ACTION below the table (z < 0)", "below_table", n["actions"], "ACTIONs",
                    cfg.below_table_max, "no ACTIONs"),
         _grasp_row(t),
-        _count_row(t, "standalone", "open/close that also moves > 1 cm", "standalone_bad", n["gripper_changes"],
+        count_row(t, "standalone", "open/close that also moves > 1 cm", "standalone_bad", n["gripper_changes"],
                    "gripper changes", cfg.standalone_max, "no ACTION opens or closes the gripper"),
-        _share_row(t, "axis_jumps", "still part's axis jumps > 60°", n["axis_jump"], n["still_pairs"],
+        share_row(t, "axis_jumps", "still part's axis jumps > 60°", n["axis_jump"], n["still_pairs"],
                    at_most=cfg.axis_jump_max_share, why_na="no part stays put between two rounds", flag="axis_jump",
                    detail=f"{n['axis_jump_elongated']} of {n['still_pairs_elongated']} pairs of elongated parts",
                    counts={"elongated": n["axis_jump_elongated"], "elongated_of": n["still_pairs_elongated"]}),
-        _share_row(t, "size_jumps", "still part's size changes > 5 mm", n["size_jump"], n["still_pairs"],
+        share_row(t, "size_jumps", "still part's size changes > 5 mm", n["size_jump"], n["still_pairs"],
                    at_most=cfg.size_jump_max_share, why_na="no part stays put between two rounds", flag="size_jump"),
         _hint_row(t),
         *_mistake_rows(t),
-        _share_row(t, "hint_taken_up", "hinted turns that take up the hint", n["hinted"] - n["hint_ignored"],
+        share_row(t, "hint_taken_up", "hinted turns that take up the hint", n["hinted"] - n["hint_ignored"],
                    n["hinted"], at_least=cfg.hint_taken_up_min_share, why_na="no hints", flag="hint_ignored"),
-        _count_row(t, "hint_echo", "folded turns that quote or speak of their hint again", "hint_echo",
+        count_row(t, "hint_echo", "folded turns that quote or speak of their hint again", "hint_echo",
                    n["folded_hints"], "folded hints", cfg.hint_echo_max, "no folded hints"),
-        _share_row(t, "hint_voice", "folded hint lines that speak to someone or give an order", n["hint_voice"],
+        share_row(t, "hint_voice", "folded hint lines that speak to someone or give an order", n["hint_voice"],
                    n["folded_hints"], info=True, why_na="no folded hints", flag="hint_voice"),
-        _count_row(t, "repeat_after_failure", "same ACTION after a failed one", "repeat", n["failures"],
+        count_row(t, "repeat_after_failure", "same ACTION after a failed one", "repeat", n["failures"],
                    "unreached rounds", cfg.repeat_max, "no unreached round is followed by another"),
         _template_row(t),
-        _share_row(t, "image_mentions", "turns that refer to the image", n["image_turns"], n["turns"], info=True,
+        share_row(t, "image_mentions", "turns that refer to the image", n["image_turns"], n["turns"], info=True,
                    why_na="no assistant turns"),
     ]
     if unreadable:
@@ -493,7 +435,7 @@ def _rows(t: _Tally, files: int, unreadable: list[FileProblem]) -> list[CheckRow
 def _grasp_row(t: _Tally) -> CheckRow:
     n = t.n
     worst = t.worst_grasp_deg
-    return _count_row(t, "grasp_axis", "grasp binormal not ⟂ elongated part", "grasp_bad", n["grasps_checked"],
+    return count_row(t, "grasp_axis", "grasp binormal not ⟂ elongated part", "grasp_bad", n["grasps_checked"],
                      "grasps of elongated parts", t.cfg.grasp_max,
                      f"no grasp of an elongated part ({n['grasps']} grasps)",
                      f"{n['grasps']} grasps, {n['grasps_no_part']} with no part within "
@@ -506,9 +448,9 @@ def _hint_row(t: _Tally) -> CheckRow:
     total = sum(t.hint_kinds.values())
     generic = sum(c for k, c in t.hint_kinds.items() if k in GENERIC_KINDS)
     kinds = {k: c / total for k, c in sorted(t.hint_kinds.items(), key=lambda kc: (-kc[1], kc[0]))} if total else {}
-    return _share_row(t, "generic_hints", "generic hints (praise)", generic, total,
+    return share_row(t, "generic_hints", "generic hints (praise)", generic, total,
                       at_most=t.cfg.generic_hint_max_share, why_na="no hints",
-                      detail=", ".join(f"{k} {_pct(s)}" for k, s in kinds.items()), counts={"kinds": kinds},
+                      detail=", ".join(f"{k} {pct(s)}" for k, s in kinds.items()), counts={"kinds": kinds},
                       flag="generic_hint")
 
 
@@ -516,7 +458,7 @@ def _mistake_rows(t: _Tally) -> list[CheckRow]:
     n, cfg = t.n, t.cfg
     mistakes = sum(c["mistakes"] for c in t.tasks.values())
     why = "no teacher mistakes recorded" if not mistakes else "no recorded mistake has a round after it"
-    named = _share_row(t, "mistake_named", "next hint names the mistake", n["mistakes_named"], n["mistakes_judged"],
+    named = share_row(t, "mistake_named", "next hint names the mistake", n["mistakes_named"], n["mistakes_judged"],
                        at_least=cfg.mistake_named_min_share,
                        why_na="no recorded mistake is of a kind a hint names" if n["mistakes_followed"] else why,
                        detail=f"{mistakes} mistakes recorded, {n['mistakes_followed']} with a round after them"
@@ -524,9 +466,9 @@ def _mistake_rows(t: _Tally) -> list[CheckRow]:
                                  else ""),
                        counts={"mistakes": mistakes, "followed": n["mistakes_followed"],
                                "unmapped": n["mistakes_unmapped"]}, flag="mistake_unnamed")
-    praised = _count_row(t, "praise_after_mistake", "generic praise after a mistake", "mistake_praised",
+    praised = count_row(t, "praise_after_mistake", "generic praise after a mistake", "mistake_praised",
                          n["mistakes_followed"], "mistakes", cfg.praise_after_mistake_max, why)
-    unhinted = _count_row(t, "unhinted_mistakes", "no hint after a mistake", "mistake_unhinted",
+    unhinted = count_row(t, "unhinted_mistakes", "no hint after a mistake", "mistake_unhinted",
                           n["mistakes_followed"], "mistakes", 0, why)
     if unhinted.verdict != NA:
         unhinted = CheckRow(**{**asdict(unhinted), "verdict": INFO, "threshold": "—", "limit": None,
@@ -540,7 +482,7 @@ def _template_row(t: _Tally) -> CheckRow:
     title = "reasoning template diversity"
     threshold = f"top {cfg.template_top_k} ≤ {100 * cfg.template_top_max_share:g} %"
     if total == 0:
-        return _na("templates", title, threshold, "no reasoning sentences")
+        return na("templates", title, threshold, "no reasoning sentences")
     freq = [c for _, c in t.templates.most_common()]
     cumulative = np.cumsum(freq)
     half = int(np.searchsorted(cumulative, total / 2.0)) + 1
@@ -550,7 +492,7 @@ def _template_row(t: _Tally) -> CheckRow:
     detail = (f"{len(freq)} templates / {total} sentences; {half} templates cover half of them"
               + ("" if judged else f"; too few sentences to judge (< {cfg.template_min_sentences})"))
     common = tuple(f"{c}× {s[:100]}" for s, c in t.templates.most_common(min(cfg.template_top_k, cfg.max_examples)))
-    return CheckRow("templates", title, verdict, f"top {cfg.template_top_k} cover {_pct(top)}", threshold, top,
+    return CheckRow("templates", title, verdict, f"top {cfg.template_top_k} cover {pct(top)}", threshold, top,
                     cfg.template_top_max_share, detail,
                     {"templates": len(freq), "sentences": total, "half_cover": half, "top_share": top}, common)
 
