@@ -73,3 +73,19 @@ Export a dataset folder's episodes (read back through the store, validated on re
 
 The SFT targets export the folded dialogues (hints inside <think>), the images as files beside them. Every export
 gets a dataset card (README.md) computed from the episodes it took."""
+
+REFOLD_HELP = """\
+Fold a dataset's hints again and write every episode (and those kept apart under failed/) as a new file, with the
+same id, into another folder; the source folder is only read, and an episode already in the output is never
+replaced. Each file keeps its dialogue as collected; the folded one is computed again from it with today's folding
+rule (a hint becomes the first line of the next answer's <think>, its self-talk form where it has one).
+
+With --rewrite-url and --rewrite-model, each typed hint that has no self-talk form is first sent to that
+OpenAI-compatible server, with rmdata's fixed rewrite prompt, and its reply, checked (first person, no "you", no
+hint or person spoken of, every number kept), is stored beside the typed hint and folded in its place. A reply that
+fails a check, or a server that fails, keeps the typed form; the counts are printed and recorded in each episode's
+annotator record ("refold").
+
+  rmdata refold episodes --out episodes-refolded
+  rmdata refold episodes --out episodes-selftalk --rewrite-url http://127.0.0.1:8000/v1 --rewrite-model qwen
+"""

@@ -1,6 +1,6 @@
 """Command line: the parser, assembled from one module per command family (``collect``: the simulator commands;
-``data``: validate, audit, export, card, info; ``segment``, ``train``, ``view``), and ``main``, which turns an
-RmdataError into a one-line message and its exit code.
+``data``: validate, audit, export, card, info; ``refold``; ``segment``, ``train``, ``view``), and ``main``, which
+turns an RmdataError into a one-line message and its exit code.
 
 Heavy imports (torch, sapien, mcap) happen inside the subcommands, so `rmdata --help` starts fast.
 """
@@ -13,6 +13,7 @@ import sys
 
 from rmdata.cli.collect import add_collect_parsers, add_machine_parsers
 from rmdata.cli.data import add_data_parsers
+from rmdata.cli.refold import add_refold_parser
 from rmdata.cli.segment import add_scene_parser, add_segment_parsers
 from rmdata.cli.train import add_train_parsers
 from rmdata.cli.view import add_view_parser
@@ -32,6 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_train_parsers(sub)
     add_view_parser(sub)
     add_data_parsers(sub)
+    add_refold_parser(sub)
     add_machine_parsers(sub)
     return p
 

@@ -1,7 +1,8 @@
 """What a collection run is asked to do (``CollectConfig``: its fields are the ``rmdata collect`` flags, each with its
 help text, from which ``rmdata.cli.flags`` builds the parser), every problem of it at once (``problems``), and the
 checked run the executors take (``CollectPlan``): the task resolved and the output folder checked once, and the seams
-it describes (the teacher, the annotator and the simulator), built the same way by every executor."""
+it describes (the teacher, the annotator, ``--fold-rewrite``'s hint rewriter and the simulator), built the same way
+by every executor."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import os
 from collections.abc import Callable
 from dataclasses import MISSING, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any, Literal, get_args, get_origin, get_type_hints
+from typing import TYPE_CHECKING, Any, Literal, get_args, get_origin, get_type_hints
 
 from rmdata.collect.annotators.base import Annotator
 from rmdata.collect.annotators.registry import make_annotator
@@ -20,6 +21,9 @@ from rmdata.errors import ConfigError
 from rmdata.sim.entry import TaskEntry, check_choice
 from rmdata.sim.simulator import Simulator
 from rmdata.sim.tasks import DEFAULT_TASK, TASKS, get_task
+
+if TYPE_CHECKING:  # the rewriter's module brings httpx: imported where one is built
+    from rmdata.collect.rewrite import ServerRewriter
 
 # The modes, as types: the CLI offers their values as choices and ``problems`` refuses others. The teachers and
 # annotators are the keys of their registries (teachers/registry.py, annotators/registry.py), a test holds them equal.
@@ -97,6 +101,14 @@ class CollectConfig:
         "%(default)s: one simulator per core)")
     transfer: bool = opt(False, help="ray: actors send each finished episode back and this machine writes it (no "
         "shared filesystem); default: actors write into OUT, which every node must see")
+    fold_rewrite: bool = opt(False, help="a typed hint (a person's, a replay file's) is also rewritten into the "
+        "model's own first-person self-talk by an OpenAI-compatible server, stored beside it and folded in its place; "
+        "a rewrite that fails its checks (you, a hint, a lost number) or a server that fails keeps the typed form, "
+        "counted in the episode's annotator record (default: typed hints fold as typed, the paper's way)")
+    rewrite_url: str | None = opt(None, metavar="URL", help="--fold-rewrite: the rewriting server's base URL with "
+        "/v1 (default with --teacher openai: --teacher-url; needed with the other teachers)")
+    rewrite_model: str | None = opt(None, metavar="NAME", help="--fold-rewrite: the model name that server serves "
+        "(default with --teacher openai: --teacher-model; needed with the other teachers)")
 
     def problems(self, *, interactive: bool = False, pool: bool = False) -> list[str]:
         """Every problem of this config, each a sentence naming its flag; [] when it can run. ``interactive``: the
@@ -115,6 +127,7 @@ class CollectConfig:
                   if k in OWN_FLAG_OPTIONS]
         if self.annotator == "replay" and not self.hints:
             found.append("the replay annotator needs a hints file: --hints FILE")
+        found += self.rewrite_problems()
         if self.executor != "ray" and (self.transfer or self.ray_address):
             found.append("--transfer and --ray-address are for --executor ray")
         if not self.ray_num_cpus > 0:
@@ -131,6 +144,28 @@ class CollectConfig:
         if interactive and self.executor == "ray":
             found.append("the terminal annotator answers at this terminal: it cannot run on Ray actors")
         return found
+
+    def rewrite_problems(self) -> list[str]:
+        """``--fold-rewrite``'s: a server to ask (the openai teacher's by default), and no server flag without it."""
+        if not self.fold_rewrite:
+            if self.rewrite_url or self.rewrite_model:
+                return ["--rewrite-url and --rewrite-model name the server of --fold-rewrite: add --fold-rewrite, "
+                        "or leave them out"]
+            return []
+        url, model = self.rewrite_server()
+        if self.teacher != "openai" and not (url and model):
+            missing = " ".join(f for f, v in (("--rewrite-url URL", url), ("--rewrite-model NAME", model)) if not v)
+            return [f"--fold-rewrite with the {self.teacher} teacher needs a server to rewrite the hints: {missing} "
+                    "(with --teacher openai they default to the teacher's)"]
+        if url and not url.startswith(("http://", "https://")):
+            return [f"--rewrite-url must be an http(s) URL, not {url!r}"]
+        return []  # the openai teacher's own URL and model are checked where it is built, before any episode
+
+    def rewrite_server(self) -> tuple[str | None, str | None]:
+        """(URL, model) that ``--fold-rewrite`` asks: the flags, else the openai teacher's own server."""
+        own = self.teacher == "openai"
+        return (self.rewrite_url or (self.teacher_url if own else None),
+                self.rewrite_model or (self.teacher_model if own else None))
 
 
 # ------------------------------------------------------------------------------------------------ shared checks
@@ -240,6 +275,21 @@ class CollectPlan:
     def annotator(self) -> Annotator:
         cfg = self.cfg
         return make_annotator(cfg.annotator, seed=cfg.seed, hints=cfg.hints, out=self.out, live_view=cfg.live_view)
+
+    def rewriter(self) -> ServerRewriter | None:
+        """``--fold-rewrite``'s rewriter (None without it): the server of ``rewrite_server``. On the openai teacher's
+        own server it reads the API key from the teacher's ``api_key_env``; elsewhere from the default variable."""
+        cfg = self.cfg
+        if not cfg.fold_rewrite:
+            return None
+        from rmdata.collect.rewrite import DEFAULT_KEY_ENV, ServerRewriter
+
+        url, model = cfg.rewrite_server()
+        if not url or not model:
+            raise ConfigError("--fold-rewrite needs a server: --rewrite-url URL --rewrite-model NAME")
+        same = cfg.teacher == "openai" and url == cfg.teacher_url
+        key_env = cfg.teacher_options.get("api_key_env", DEFAULT_KEY_ENV) if same else DEFAULT_KEY_ENV
+        return ServerRewriter(url, model, api_key_env=str(key_env))
 
     def simulator(self) -> Simulator:
         cfg = self.cfg

@@ -19,7 +19,7 @@ from typing import Protocol
 from rmdata.collect.annotators.base import Annotator, EpisodeDropped
 from rmdata.collect.config import CollectConfig, CollectPlan, as_plan
 from rmdata.collect.cpu_slots import CpuSlot
-from rmdata.collect.episode import TIMING_KEYS, run_episode
+from rmdata.collect.episode import TIMING_KEYS, HintRewriter, run_episode
 from rmdata.collect.summary import CollectSummary, SeedResult
 from rmdata.collect.teachers.base import Teacher
 from rmdata.sim.simulator import Simulator
@@ -66,7 +66,8 @@ class InProcessExecutor:
     """One simulator, teacher and annotator in this process, kept warm across seeds, which run one after another.
 
     ``plan``: the checked run (``CollectPlan``; a config is checked here). The seams may be passed in (tests,
-    benchmarks); those built here from the plan are closed by ``close``.
+    benchmarks); those built here from the plan are closed by ``close``. So is ``--fold-rewrite``'s hint rewriter
+    (``plan.rewriter()``, one per executor: the process pool's and Ray's workers each build their own here).
     ``wrap_sim`` is applied to the simulator built here (instrumentation, fault injection). ``recheck_store``: look
     at the dataset again before each seed (a pool worker's guard against another collector writing into the same
     folder meanwhile). ``cpu_slot``: a pool worker's share of the cores, held except while the teacher is asked.
@@ -74,22 +75,25 @@ class InProcessExecutor:
 
     def __init__(self, plan: CollectPlan | CollectConfig, *, sim: Simulator | None = None,
                  teacher: Teacher | None = None, annotator: Annotator | None = None, cpu_slot: CpuSlot | None = None,
-                 wrap_sim: Callable | None = None, recheck_store: bool = False):
+                 wrap_sim: Callable | None = None, recheck_store: bool = False, rewriter: HintRewriter | None = None):
         self.plan = as_plan(plan)
         self.cfg, self.out = self.plan.cfg, self.plan.out
         self.cpu_slot, self.wrap_sim, self.recheck_store = cpu_slot, wrap_sim, recheck_store
-        self.sim, self.teacher, self.annotator = sim, teacher, annotator
-        self._own = {"sim": sim is None, "teacher": teacher is None, "annotator": annotator is None}
+        self.sim, self.teacher, self.annotator, self.rewriter = sim, teacher, annotator, rewriter
+        self._own = {"sim": sim is None, "teacher": teacher is None, "annotator": annotator is None,
+                     "rewriter": rewriter is None}
         self.main_part = self.plan.main_part
         self._opened = False
 
     def open(self) -> InProcessExecutor:
         """Build the seams the plan describes and were not passed in: teacher first (a wrong option fails in a second,
-        not after a renderer start), then the annotator (the terminal one checks for a terminal), then the simulator.
-        Nothing is checked again: the plan was."""
+        not after a renderer start), then the hint rewriter (None without --fold-rewrite), then the annotator (the
+        terminal one checks for a terminal), then the simulator. Nothing is checked again: the plan was."""
         self._opened = True
         if self.teacher is None:
             self.teacher = self.plan.teacher()
+        if self.rewriter is None:
+            self.rewriter = self.plan.rewriter()
         if self.annotator is None:
             self.annotator = self.plan.annotator()
         if self.sim is None:
@@ -120,7 +124,7 @@ class InProcessExecutor:
                 ep = run_episode(self.sim, self.teacher, self.annotator, seed=seed, max_rounds=cfg.max_rounds,
                                  episode_id=episode_id, image_format=cfg.image_format, main_part=self.main_part,
                                  cpu_slot=self.cpu_slot, representation=self.plan.representation,
-                                 end_on_parse_error=cfg.end_on_parse_error)
+                                 end_on_parse_error=cfg.end_on_parse_error, rewriter=self.rewriter)
             except EpisodeDropped as e:  # the person's /skip (next seed, not counted) or /quit
                 return SeedResult(seed, dropped=e.command)
             res = SeedResult(seed, attempted=True, rounds=ep.meta.n_rounds, failure=ep.meta.failure,
@@ -149,7 +153,8 @@ class InProcessExecutor:
 
     def close(self) -> None:
         # Only what was built here, each once: a second close (the context's exit after an explicit one) is a no-op.
-        for name in ("sim", "annotator", "teacher"):  # the annotator's live-view server, the teacher's HTTP pool
+        # The annotator's live-view server, the teacher's and the rewriter's HTTP pools.
+        for name in ("sim", "annotator", "teacher", "rewriter"):
             party = getattr(self, name)
             if self._own[name] and party is not None:
                 setattr(self, name, None)

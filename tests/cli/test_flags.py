@@ -38,7 +38,7 @@ TODAY = {
                 "--annotator", "--live-view", "--hints", "--seed", "--max-rounds", "--keep-failed", "--executor",
                 "--ray-address", "--ray-cpus-per-actor", "--transfer", "--end-on-parse-error", "--teacher-noise",
                 "--scene-source", "--view", "--variant", "--image-size", "--image-format", "--workers",
-                "--representation", "--no-progress"},
+                "--representation", "--no-progress", "--fold-rewrite", "--rewrite-url", "--rewrite-model"},
     "eval": {"--policy", "--policy-url", "--policy-model", "--policy-option", "--tasks", "--episodes", "--view",
              "--seed", "--max-rounds", "--workers", "--representation", "--image-size", "--out", "--paper",
              "--no-progress"},
@@ -152,6 +152,9 @@ ROUND_TRIP = {
         "ray_address": (["--ray-address", "auto"], "auto"),
         "ray_num_cpus": (["--ray-cpus-per-actor", "0.5"], 0.5),
         "transfer": (["--transfer"], True),
+        "fold_rewrite": (["--fold-rewrite"], True),
+        "rewrite_url": (["--rewrite-url", "http://h:3/v1"], "http://h:3/v1"),
+        "rewrite_model": (["--rewrite-model", "small"], "small"),
     },
     "eval": {
         "out": (["--out", "runs/a"], Path("runs/a")),
