@@ -43,7 +43,7 @@ def quoted_axis(text: str, name: str) -> np.ndarray | None:
     >>> quoted_axis("Turn the fingers: the carrot's longitudinal axis is [0.931, -0.366, 0.000], not ...", "carrot")
     array([ 0.931, -0.366,  0.   ])
     """
-    m = re.search(rf"\b{re.escape(name)}'s longitudinal axis is {_VEC}", text)
+    m = re.search(rf"\b{re.escape(name)}'s longitudinal axis (?:is|as) {_VEC}", text)
     return None if m is None else np.array([float(x) for x in m.groups()])
 
 
@@ -133,7 +133,9 @@ HINT_KINDS: tuple[tuple[str, re.Pattern[str]], ...] = (
 )
 GENERIC_KINDS = frozenset({"praise"})
 # Which hint kind names each of the scripted oracle's mistake kinds.
-MISTAKE_HINT = {"off_y": "off_xy", "too_low": "too_low", "wrong_axis": "wrong_axis", "early_close": "early_close"}
+# "off_y" is the name it had in datasets written before misreadings went either way in x or y.
+MISTAKE_HINT = {"off_xy": "off_xy", "off_y": "off_xy", "too_low": "too_low", "wrong_axis": "wrong_axis",
+                "early_close": "early_close"}
 
 
 def hint_kind(hint: str | None) -> str | None:

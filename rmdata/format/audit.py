@@ -31,8 +31,9 @@ listed and skipped. The thresholds are ``AuditConfig`` fields. The checks, by ke
   it (``audit_text.takes_up_hint``): the teacher read it. Threshold ≥ 90 %.
 - ``hint_echo``: folded turns that, past the hint opening their reasoning, quote it again or speak of a hint
   (``audit_text.echoes_hint``): self-talk about a hint the folded dialogue no longer holds. Threshold 0.
-- ``hint_voice``: share of folded hint lines (each the first line of the model's own reasoning) that say "you" or
-  open with an order (``audit_text.addresses_someone``): the annotator's voice, not the model's. INFO.
+- ``hint_truth``, ``hint_voice``, ``mistake_variety``: whether hints' claims hold in the tables, whether folded hint
+  lines speak in the model's own voice (judged for self-talk and scripted hints; a person's typed ones reported),
+  and whether mistakes vary in size and schedule: see ``audit_truth``.
 - ``repeat_after_failure``: unreached rounds followed by the same ACTION (1 mm, same gripper). Threshold 0.
 - ``templates``: the reasoning of every folded assistant turn cut into sentences, numbers as ``#`` and vectors as
   ``[#]``: distinct templates per sentence, and how many templates make up half of all sentences. WARN when the
@@ -59,7 +60,6 @@ from rmdata.dialogue.representation import AXIS, Representation, get_representat
 from rmdata.errors import ConfigError, EpisodeFormatError
 from rmdata.format.audit_rows import INFO, NA, PASS, WARN, CheckRow, Flags, count_row, na, pct, share_row
 from rmdata.format.audit_text import (
-    addresses_someone,
     echoes_hint,
     format_problem,
     reasoning_of,
@@ -67,6 +67,7 @@ from rmdata.format.audit_text import (
     sentence_templates,
     takes_up_hint,
 )
+from rmdata.format.audit_truth import TruthTally, truth_rows
 from rmdata.records import Episode, GoalPose, Part, Round
 from rmdata.scene.pose import direction_angle_deg
 
@@ -238,6 +239,7 @@ class _Tally(Flags):
     def __init__(self, cfg: AuditConfig):
         super().__init__(cfg.max_examples)
         self.cfg = cfg
+        self.truth = TruthTally(cfg.max_examples)
         self.hint_kinds: Counter[str] = Counter()
         self.templates: Counter[str] = Counter()
         self.worst_grasp_deg: float | None = None
@@ -252,6 +254,7 @@ class _Tally(Flags):
         self.n["episodes"] += 1
         self.n["rounds"] += len(ep.rounds)
         self._turns(ep, name)
+        self.truth.add(ep, name)
         try:
             rep = get_representation(ep.meta.representation)
         except ConfigError:
@@ -274,8 +277,6 @@ class _Tally(Flags):
         for r, m in zip(ep.rounds, turns if len(turns) == len(ep.rounds) else (), strict=False):
             if r.hint and r.hint.strip():
                 self.n["folded_hints"] += 1
-                if addresses_someone(r.hint):
-                    self.flag("hint_voice", f"{name} round {r.index}: {r.hint!r}")
                 if echoes_hint(m.text, r.hint):
                     self.flag("hint_echo", f"{name} round {r.index}: {r.hint!r}")
 
@@ -418,8 +419,7 @@ def _rows(t: _Tally, files: int, unreadable: list[FileProblem]) -> list[CheckRow
                    n["hinted"], at_least=cfg.hint_taken_up_min_share, why_na="no hints", flag="hint_ignored"),
         count_row(t, "hint_echo", "folded turns that quote or speak of their hint again", "hint_echo",
                    n["folded_hints"], "folded hints", cfg.hint_echo_max, "no folded hints"),
-        share_row(t, "hint_voice", "folded hint lines that speak to someone or give an order", n["hint_voice"],
-                   n["folded_hints"], info=True, why_na="no folded hints", flag="hint_voice"),
+        *truth_rows(t.truth),
         count_row(t, "repeat_after_failure", "same ACTION after a failed one", "repeat", n["failures"],
                    "unreached rounds", cfg.repeat_max, "no unreached round is followed by another"),
         _template_row(t),

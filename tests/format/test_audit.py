@@ -38,7 +38,8 @@ ACROSS_HANDLE = [S, -S, 0.0]  # perpendicular to make_scene's handle, whose long
 ALONG_HANDLE = [S, S, 0.0]
 CHECKS = ["files", "format", "target", "below_table", "grasp_axis", "standalone", "axis_jumps", "size_jumps",
           "generic_hints", "mistake_named", "praise_after_mistake", "unhinted_mistakes", "hint_taken_up",
-          "hint_echo", "hint_voice", "repeat_after_failure", "templates", "image_mentions"]
+          "hint_echo", "hint_truth", "hint_voice", "mistake_variety", "repeat_after_failure", "templates",
+          "image_mentions"]
 
 
 def answer(action: GoalPose, stated_position=None, hint: str | None = None) -> str:

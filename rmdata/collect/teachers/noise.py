@@ -2,8 +2,10 @@
 of the scene table that the oracle then reasons from faithfully, so its text computes exactly the wrong value it
 outputs, and a reader (the annotator, a person) can find the mistake by comparing the reasoning with the table:
 
-- ``off_y``: it misreads the manipulated part's centre y by 3.5 cm;
-- ``too_low``: it misreads the part's centre 3 cm lower than the table says (its grasp and clearances come out low);
+- ``off_xy``: it misreads the manipulated part's centre x or y, either way, by 2-6 cm;
+- ``too_low``: it reads a resting part 1.5-4 cm shorter than the table says, its bottom still on its support (its top,
+  grasp and clearances come out low; never a part sunk into the table); a handle, which rests on nothing, it reads
+  that much lower;
 - ``wrong_axis``: it takes the part's binormal for its longitudinal axis (the fingers then close along the part);
 - ``early_close``: it misjudges the gripper, right above the part, to be at the grasp height already, and closes
   it where it is (a standalone step, as the base prompt asks), still above the part.
@@ -12,6 +14,10 @@ Mistakes are made while the gripper is open (approaching), where a corrected one
 drawer, approached with a closed fist, misreads the handle's place); a kind that
 would change nothing in a given round (a wrong axis on a cube, an early close with nothing below) is not offered;
 ``ScriptedTeacher`` also checks that the misread answer differs from the true one.
+
+Every magnitude, axis and sign is drawn per mistake from the teacher's stream, which ``ScriptedTeacher`` seeds with
+the task's first prompt beside the seeds: so the schedule (which round errs, and how) differs from task to task at
+one seed, as a real teacher's would.
 """
 
 from __future__ import annotations
@@ -32,9 +38,18 @@ from rmdata.collect.teachers.geometry import (
 from rmdata.dialogue.instruction import Plan
 from rmdata.records import Part, SceneInfo
 
-NOISE_KINDS = ("too_low", "off_y", "wrong_axis", "early_close")
-MISREAD_Y = 0.035  # m
-MISREAD_Z = 0.03  # m
+NOISE_KINDS = ("too_low", "off_xy", "wrong_axis", "early_close")
+OFF_M = (0.02, 0.06)  # m: how far off a misread centre is, drawn uniformly
+LOW_M = (0.015, 0.04)  # m: how much shorter (or, a handle, lower) a part is read, drawn uniformly
+SHORT_SHARE = 0.6  # a part is never read shorter by more than this share of its height (a 4 cm cube, by 2.4 cm)
+UPRIGHT_Z = 0.9  # a part's axis this near the vertical is the one its height is measured along
+
+
+def _height_axis(p: Part) -> int | None:
+    """The index (into size) of the part's axis that stands vertical, or None for a part lying askew."""
+    z = [abs(float(a[2])) for a in (p.longitudinal, p.binormal, p.normal)]
+    i = int(np.argmax(z))
+    return i if z[i] >= UPRIGHT_Z else None
 
 
 def _elongated(p: Part) -> bool:
@@ -48,7 +63,10 @@ def applicable(kind: str, scene: SceneInfo, part: Part, plan_kind: str = "place"
         # within the round budget; the approach is where a corrected mistake teaches something. Closing a drawer
         # is done with a fist that carries nothing: there the whole approach is made closed, and a misread handle
         # sends the push beside or below the line it should take.
-        return plan_kind == "close" and kind in ("off_y", "too_low")
+        return plan_kind == "close" and kind in ("off_xy", "too_low")
+    if kind == "too_low":
+        i = _height_axis(part)
+        return i is not None and SHORT_SHARE * float(part.size[i]) >= LOW_M[0]
     if kind == "wrong_axis":
         return _elongated(part)
     if kind == "early_close":
@@ -82,14 +100,20 @@ def misread(kind: str, plan: Plan, scene: SceneInfo, rng: random.Random) -> Scen
     part = manipulated_part(plan, scene)
     if part is None or kind == "early_close":
         return scene
-    if kind == "off_y":
+    if kind == "off_xy":
         c = part.center.copy()
-        c[1] += MISREAD_Y * rng.choice((-1.0, 1.0))
+        c[rng.choice((0, 1))] += rng.uniform(*OFF_M) * rng.choice((-1.0, 1.0))
         wrong = replace(part, center=c)
     elif kind == "too_low":
-        c = part.center.copy()
-        c[2] -= MISREAD_Z
-        wrong = replace(part, center=c)
+        c, size = part.center.copy(), part.size.copy()
+        i = _height_axis(part)
+        if plan.kind == "close" or i is None:  # a handle rests on nothing: it is read lower, not shorter
+            c[2] -= rng.uniform(*LOW_M)
+        else:  # shorter, with its bottom where it is: the centre comes down by half of it
+            d = min(rng.uniform(*LOW_M), SHORT_SHARE * float(size[i]))
+            size[i] -= d
+            c[2] -= 0.5 * d
+        wrong = replace(part, center=c, size=size)
     elif kind == "wrong_axis":
         wrong = replace(part, longitudinal=part.binormal.copy(), binormal=part.longitudinal.copy(),
                         size=np.array([part.size[1], part.size[0], part.size[2]]))

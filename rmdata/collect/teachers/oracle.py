@@ -86,15 +86,26 @@ class ScriptedTeacher:
         self.noise = noise
         self.seed = seed
         self._rng = random.Random(seed)
+        self._episode_seed: int | None = None
+        self._stream: str | None = None  # the first prompt the stream was seeded with
         self._erred_last = False
         self._made: set[str] = set()  # mistake kinds made in this episode
         self.last_call: dict | None = None
 
     def begin_episode(self, episode_seed: int) -> None:
-        # One stream per episode, so an episode's mistakes do not depend on which episodes ran before it (resume).
-        self._rng = random.Random(f"teacher-{self.seed}-{episode_seed}")
+        self._episode_seed, self._stream = episode_seed, None
         self._erred_last = False
         self._made = set()
+
+    def _mistake_stream(self, first_prompt: str) -> random.Random:
+        """One stream per episode, so an episode's mistakes do not depend on which episodes ran before it (resume),
+        seeded with its first prompt too (the task's instruction and scene): at one seed each task draws its own
+        schedule of mistakes, not the same rounds and kinds as every other task."""
+        digest = hashlib.sha256(first_prompt.encode()).hexdigest()[:16]
+        if self._stream != digest:
+            self._stream = digest
+            self._rng = random.Random(f"teacher-{self.seed}-{self._episode_seed}-{digest}")
+        return self._rng
 
     def identity(self) -> dict:
         out = {"name": "scripted", "kind": "oracle", "noise": self.noise}
@@ -128,11 +139,12 @@ class ScriptedTeacher:
         scene = replace(scene, seen=tuple(seen))
         answer = _Solver(plan, instruction, scene, turn, voice=voice, rep=self.rep).answer()
         mistake = None
+        rng = self._mistake_stream(users[0].text)
         # Never right after a hint (the hint is answered) nor twice in a row (the annotator gets to name each one).
-        if self.noise and not turn.hint and not self._erred_last and self._rng.random() < self.noise:
-            kind = noise.choose(self._rng, plan, scene, frozenset(self._made))
+        if self.noise and not turn.hint and not self._erred_last and rng.random() < self.noise:
+            kind = noise.choose(rng, plan, scene, frozenset(self._made))
             if kind is not None:
-                wrong = _Solver(plan, instruction, noise.misread(kind, plan, scene, self._rng), turn,
+                wrong = _Solver(plan, instruction, noise.misread(kind, plan, scene, rng), turn,
                                 misjudge_height=kind == "early_close", voice=voice).answer()
                 if _action_of(wrong) != _action_of(answer):  # a misreading that changes nothing is no mistake
                     answer, mistake = wrong, kind

@@ -34,7 +34,7 @@ def test_a_lying_carrot_that_rolled_about_its_long_axis_was_not_knocked_over():
     before = {"position": [0.1, 0.0, 0.014], "quat_wxyz": _quat_about_x(0), "longitudinal": [1.0, 0.0, 0.0]}
     after = {"position": [0.1, 0.0, 0.014], "quat_wxyz": _quat_about_x(70), "longitudinal": [1.0, 0.0, 0.0]}
     hint = ScriptedAnnotator(encourage=0.0).hint(_ctx(before, after))
-    assert hint is None or "knocked" not in hint
+    assert hint is None or "knocked" not in hint.text
 
 
 def test_a_part_whose_long_axis_rose_was_knocked_over():
@@ -42,7 +42,7 @@ def test_a_part_whose_long_axis_rose_was_knocked_over():
     up = [float(np.cos(np.radians(40))), 0.0, float(np.sin(np.radians(40)))]
     after = {"position": [0.1, 0.0, 0.03], "quat_wxyz": _quat_about_x(0), "longitudinal": up}
     hint = ScriptedAnnotator(encourage=0.0).hint(_ctx(before, after))
-    assert hint is not None and "knocked over" in hint
+    assert hint is not None and "knocked over" in hint.text and "knocked over" in hint.self_talk
 
 
 def test_an_open_gripper_released_nothing_whatever_a_lingering_grasp_flag_says():
@@ -50,7 +50,7 @@ def test_an_open_gripper_released_nothing_whatever_a_lingering_grasp_flag_says()
     ctx = _ctx(still, still)
     ctx = RoundContext(**{**vars(ctx), "state_before": {**ctx.state_before, "flags": {"is_grasped": True}}})
     hint = ScriptedAnnotator(encourage=0.0).hint(ctx)
-    assert hint is None or ("released" not in hint and "slipped" not in hint), hint
+    assert hint is None or ("released" not in hint.text and "slipped" not in hint.text), hint
 
 
 def _drawer_ctx(grip_before, grip_after):
@@ -70,6 +70,6 @@ def _drawer_ctx(grip_before, grip_after):
 def test_a_move_to_the_point_in_front_of_the_drawer_is_no_missed_push_and_one_past_its_face_is():
     ann = ScriptedAnnotator(encourage=0.0)
     front = ann.hint(_drawer_ctx([0.0, 0.3, 0.15], [0.0, 0.5, 0.09]))  # 10 cm in front of the handle
-    assert front is None or "missed" not in front, front
+    assert front is None or "missed" not in front.text, front
     past = ann.hint(_drawer_ctx([0.0, 0.5, 0.09], [0.1, 0.65, 0.09]))  # beside the handle, into the cabinet's depth
-    assert past is not None and "push missed" in past
+    assert past is not None and "push missed" in past.text

@@ -43,7 +43,8 @@ def one_turn(instruction, sc, kind=None, hint=None):
     """The oracle's answer to ``sc``, made with mistake ``kind`` forced (None: an honest one)."""
     teacher = ScriptedTeacher(noise=1.0 if kind else 0.0)
     if kind:
-        teacher._rng = _Forced(kind)
+        forced = _Forced(kind)
+        teacher._mistake_stream = lambda _first: forced
     msgs = [Message("user", first_prompt(sc, instruction))]
     if hint:
         msgs += [Message("assistant", "<think>x</think><answer>ACTION: np.array([0, 0, 0.3, 0, 0, -1, 0, 1, 0, 0])"
@@ -67,7 +68,7 @@ class _Forced(random.Random):
 
 
 def test_every_kind_is_applicable_somewhere_and_changes_the_answer():
-    for kind, instruction, sc in [("off_y", STACK, scene(CUBES)), ("too_low", STACK, scene(CUBES)),
+    for kind, instruction, sc in [("off_xy", STACK, scene(CUBES)), ("too_low", STACK, scene(CUBES)),
                                   ("wrong_axis", CARROT, scene(CARROT_PARTS)), ("early_close", CARROT, HOVERING)]:
         honest, none = one_turn(instruction, sc)
         wrong, made = one_turn(instruction, sc, kind)
@@ -95,7 +96,7 @@ def test_a_kind_that_cannot_apply_is_not_offered():
     assert not noise.applicable("wrong_axis", scene(CUBES), cube)
     assert not noise.applicable("early_close", scene(CUBES, gripper=(0.3, 0.3, 0.3)), cube)
     kinds = {noise.choose(random.Random(i), plan, scene(CUBES)) for i in range(40)}
-    assert kinds == {"off_y", "too_low"}
+    assert kinds == {"off_xy", "too_low"}
 
 
 def test_the_noise_rate_one_mistake_at_a_time_and_no_kind_twice_in_an_episode():
@@ -116,13 +117,15 @@ def test_the_noise_rate_one_mistake_at_a_time_and_no_kind_twice_in_an_episode():
     assert 0.15 < rate < 0.45, rate
 
 
-def _ctx(sc, text, main, closed_after=False):
+def _ctx(sc, text, main, closed_after=False, after=None):
     a = parse_action(text)
     state = {main: {"position": list(sc.part(main).center), "quat_wxyz": [1, 0, 0, 0]}, "flags": {}}
     outcome = Outcome(status="reached", message="", position_error=0.0, angle_error_deg=0.0, steps=1,
                       gripper_closed=bool(a.gripper), success=False)
     return RoundContext(task="t", instruction=CARROT, round_index=0, scene=sc, assistant_text=text, action=a,
-                        parse_error=None, outcome=outcome, state_before=state, state_after=state, main_part=main)
+                        parse_error=None, outcome=outcome, state_before=state, state_after=state, main_part=main,
+                        # by default the move reached its goal: the table after it has the gripper there
+                        scene_after=after or _gripper_at(sc, a.position, a.binormal, bool(a.gripper)))
 
 
 @pytest.mark.parametrize("kind", noise.NOISE_KINDS)
@@ -130,7 +133,7 @@ def test_the_annotator_names_each_mistake(kind):
     sc = HOVERING if kind == "early_close" else scene(CARROT_PARTS)
     text, made = one_turn(CARROT, sc, kind)
     hint = ScriptedAnnotator().hint(_ctx(sc, text, "carrot"))
-    assert hint_kind(hint) == MISTAKE_HINT[made], hint
+    assert hint_kind(hint.text) == MISTAKE_HINT[made] == hint_kind(hint.self_talk), hint
 
 
 def test_a_hint_prints_vectors_as_the_table_does_with_no_negative_zero():
@@ -139,8 +142,8 @@ def test_a_hint_prints_vectors_as_the_table_does_with_no_negative_zero():
     sc = scene([carrot, CARROT_PARTS[1]])
     text, made = one_turn(CARROT, sc, "wrong_axis")
     hint = ScriptedAnnotator().hint(_ctx(sc, text, "carrot"))
-    assert made == "wrong_axis" and hint_kind(hint) == MISTAKE_HINT[made]
-    assert f"longitudinal axis is [{c:.3f}, {s:.3f}, 0.000]," in hint and "-0.000" not in hint
+    assert made == "wrong_axis" and hint_kind(hint.text) == MISTAKE_HINT[made]
+    assert f"longitudinal axis as [{c:.3f}, {s:.3f}, 0.000]," in hint.text and "-0.000" not in hint.text
 
 
 def test_an_honest_turn_gets_no_misreading_hint():
@@ -185,9 +188,9 @@ def test_an_axis_hint_about_a_part_that_turned_since_goes_by_this_rounds_table()
     assert "before the last move" not in text and "longitudinal axis is [0.921, 0.389, 0.000]: the lateral" in text
 
 
-def _with_gripper_after(ctx, xyz):
-    after = {**ctx.state_after, "gripper": {"position": list(xyz), "binormal": [0.0, 1.0, 0.0], "closed": False}}
-    return RoundContext(**{**vars(ctx), "state_after": after})
+def _gripper_at(sc, xyz, binormal=(0.0, 1.0, 0.0), closed=False):
+    """``sc`` with the gripper moved: the table after a move."""
+    return SceneInfo(sc.parts, GripperPose(xyz, [0, 0, -1], binormal, closed))
 
 
 def test_a_confirmation_only_answers_a_fixed_problem_and_says_what_is_right():
@@ -197,15 +200,33 @@ def test_a_confirmation_only_answers_a_fixed_problem_and_says_what_is_right():
     sc = scene(CARROT_PARTS)
     carrot = CARROT_PARTS[0].center
     honest, _ = one_turn(CARROT, sc)
-    over = _with_gripper_after(_ctx(sc, honest, "carrot"), [carrot[0], carrot[1], 0.11])
+    over = _ctx(sc, honest, "carrot", after=_gripper_at(sc, [carrot[0], carrot[1], 0.11]))
     assert ann.hint(over) is None  # a good move with nothing before it: nothing to confirm
-    wrong, made = one_turn(CARROT, sc, "off_y")
-    assert hint_kind(ann.hint(_ctx(sc, wrong, "carrot"))) == "off_xy"
-    still_off = _with_gripper_after(_ctx(sc, honest, "carrot"), [carrot[0], carrot[1] + 0.03, 0.11])
-    assert ann.hint(still_off) is None  # the simulator shows it still off: no confirmation yet
+    wrong, made = one_turn(CARROT, sc, "off_xy")
+    off = parse_action(wrong).position
+    h = ann.hint(_ctx(sc, wrong, "carrot", after=_gripper_at(sc, [off[0], off[1], 0.11])))
+    assert hint_kind(h.text) == "off_xy" and "cm off in x from the carrot" in h.text
+    still_off = _ctx(sc, honest, "carrot", after=_gripper_at(sc, [carrot[0] + 0.03, carrot[1], 0.11]))
+    h = ann.hint(still_off)  # the table shows it still off: no confirmation, but the offset again
+    assert hint_kind(h.text) == "off_xy" and "3.0 cm off in x from the carrot" in h.text
     h = ann.hint(over)
-    assert h == "That fixed it: the gripper is right over the carrot now." and hint_kind(h) == "confirm"
+    assert h.text == "That fixed it: the gripper is right over the carrot now." and hint_kind(h.text) == "confirm"
     assert ann.hint(over) is None  # and once only
+
+
+def test_no_confirmation_of_a_problem_the_table_never_showed():
+    # The misreading sent the gripper nowhere wrong (it kept its place over the carrot): the hint names the
+    # misreading and claims no offset, and the next good move is not "fixed", as nothing was off.
+    ann = ScriptedAnnotator(encourage=1.0)
+    ann.begin_episode(0)
+    ann._rng.random = lambda: 0.5
+    sc = scene(CARROT_PARTS)
+    carrot = CARROT_PARTS[0].center
+    wrong, _ = one_turn(CARROT, sc, "off_xy")
+    h = ann.hint(_ctx(sc, wrong, "carrot", after=_gripper_at(sc, [carrot[0], carrot[1], 0.11])))
+    assert hint_kind(h.text) == "off_xy" and "misread the carrot's centre x" in h.text and "cm off in" not in h.text
+    honest, _ = one_turn(CARROT, sc)
+    assert ann.hint(_ctx(sc, honest, "carrot", after=_gripper_at(sc, [carrot[0], carrot[1], 0.11]))) is None
 
 
 DRAWER = [part("drawer handle", [0.2, 0.0, 0.25], [0.1, 0.02, 0.02]),
@@ -217,11 +238,11 @@ def test_closing_a_drawer_errs_on_the_closed_fist_approach_and_its_first_close_i
     plan = plan_from_instruction("close the drawer")
     fist = scene(DRAWER, gripper=(0.4, 0.0, 0.3), closed=True)
     handle = DRAWER[0]
-    assert noise.applicable("off_y", fist, handle, plan.kind) and noise.applicable("too_low", fist, handle, plan.kind)
-    assert not noise.applicable("off_y", fist, handle, "place")  # carrying: never
+    assert noise.applicable("off_xy", fist, handle, plan.kind) and noise.applicable("too_low", fist, handle, plan.kind)
+    assert not noise.applicable("off_xy", fist, handle, "place")  # carrying: never
     assert not noise.applicable("wrong_axis", fist, handle, plan.kind)
-    text, made = one_turn("close the drawer", fist, "off_y")
-    assert made == "off_y"
+    text, made = one_turn("close the drawer", fist, "off_xy")
+    assert made == "off_xy"
     # The first answer closes the fist on purpose, high above the handle: that is not closing too early.
     opened = scene(DRAWER, gripper=(0.4, 0.0, 0.4))
     text, _ = one_turn("close the drawer", opened)
@@ -230,4 +251,4 @@ def test_closing_a_drawer_errs_on_the_closed_fist_approach_and_its_first_close_i
     ctx = _ctx(opened, text, "drawer handle")
     ctx = RoundContext(**{**vars(ctx), "instruction": "close the drawer"})
     hint = ScriptedAnnotator(encourage=0.0).hint(ctx)
-    assert hint is None or hint_kind(hint) != "early_close", hint
+    assert hint is None or hint_kind(hint.text) != "early_close", hint
