@@ -252,3 +252,46 @@ def test_closing_a_drawer_errs_on_the_closed_fist_approach_and_its_first_close_i
     ctx = RoundContext(**{**vars(ctx), "instruction": "close the drawer"})
     hint = ScriptedAnnotator(encourage=0.0).hint(ctx)
     assert hint is None or hint_kind(hint.text) != "early_close", hint
+
+
+def test_mistake_sizes_axes_and_signs_vary_and_a_short_reading_keeps_its_bottom_on_the_table():
+    plan, sc = plan_from_instruction(STACK), scene(CUBES)
+    cube = CUBES[0]
+    shorter = []
+    for i in range(60):
+        low = noise.misread("too_low", plan, sc, random.Random(1000 + i)).part("green cube")
+        shorter.append(cube.size[2] - low.size[2])
+        bottom, true_bottom = low.center[2] - low.size[2] / 2, cube.center[2] - cube.size[2] / 2
+        assert abs(bottom - true_bottom) < 1e-9 and low.center[2] - low.size[2] / 2 >= -1e-9  # never into the table
+    one = [noise.misread("off_xy", plan, sc, random.Random(i)).part("green cube").center - cube.center
+           for i in range(60)]
+    sizes = [float(np.abs(d[:2]).max()) for d in one]
+    assert 0.02 - 1e-9 <= min(sizes) and max(sizes) <= 0.06 + 1e-9
+    assert len({round(s, 3) for s in sizes}) >= 30  # not one stereotyped size
+    assert {(int(np.argmax(np.abs(d[:2]))), bool(d[np.argmax(np.abs(d[:2]))] > 0)) for d in one} == {
+        (0, False), (0, True), (1, False), (1, True)}  # x and y, either way
+    assert 0.015 - 1e-9 <= min(shorter) and max(shorter) <= 0.6 * 0.04 + 1e-9 and len(set(np.round(shorter, 3))) > 5
+
+
+def test_tasks_at_one_seed_draw_their_own_mistake_schedules():
+    # Eight tasks (eight first prompts) at the same teacher and episode seed: the round of the first mistake and its
+    # kind differ from task to task, as they would with a real teacher, instead of following the seed.
+    schedules = []
+    for k in range(8):
+        sc = scene([part("green cube", [0.05 + 0.01 * k, 0.1, 0.02], [0.04, 0.04, 0.04]), CUBES[1]])
+        teacher = ScriptedTeacher(noise=0.3, seed=7300)
+        teacher.begin_episode(7300)
+        first = None
+        for r in range(6):
+            teacher.respond(Conversation((Message("user", first_prompt(sc, STACK)),)))
+            if teacher.last_call["mistake"] and first is None:
+                first = (r, teacher.last_call["mistake"])
+        schedules.append(first)
+    assert len(set(schedules)) >= 4, schedules
+    # ...and the same task at the same seeds is the same again (an episode is reproducible).
+    again = ScriptedTeacher(noise=0.3, seed=7300)
+    again.begin_episode(7300)
+    sc = scene([part("green cube", [0.05, 0.1, 0.02], [0.04, 0.04, 0.04]), CUBES[1]])
+    made = [(again.respond(Conversation((Message("user", first_prompt(sc, STACK)),))), again.last_call["mistake"])[1]
+            for _ in range(6)]
+    assert next(((r, m) for r, m in enumerate(made) if m), None) == schedules[0]
