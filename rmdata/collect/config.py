@@ -74,8 +74,10 @@ class CollectConfig:
         "skipped (default %(default)s)")
     max_rounds: int = opt(15, help="round budget per episode (default %(default)s)")
     keep_failed: bool = opt(False, help="keep failed episodes too, under OUT/failed/")
-    teacher_noise: float = opt(0.0, help="probability per round that the scripted teacher errs (too low, off in y, "
-        "wrong axis)")
+    min_hints: int = opt(0, help="keep a successful episode only if at least this many hints opened its rounds (1: "
+        "every dialogue user-guided, as the paper's set); the others are not kept (default %(default)s)")
+    teacher_noise: float = opt(0.0, help="probability per round that the scripted teacher errs in its reasoning "
+        "(a misread centre or height, a wrong axis, an early close)")
     scene_source: SceneSource = opt("points", help="points: PCA of the segmented depth cloud, as a real camera; mesh: "
         "exact boxes")
     view: str | None = opt(None, help="camera view (see `rmdata tasks`; default: the task's first)")
@@ -120,6 +122,8 @@ class CollectConfig:
                                refusal(check_choice, self.variant, entry.variants, "variant", self.task)]) if p]
         if not 0.0 <= self.teacher_noise <= 1.0:
             found.append("--teacher-noise must be between 0 and 1")
+        if self.min_hints < 0:
+            found.append("--min-hints must be 0 or more")
         if self.representation != "axis" and self.teacher_noise:
             found.append("--teacher-noise makes the mistakes of the axis representation (read back from its "
                          f"sentences); it cannot be used with --representation {self.representation}")

@@ -129,6 +129,11 @@ class InProcessExecutor:
                 return SeedResult(seed, dropped=e.command)
             res = SeedResult(seed, attempted=True, rounds=ep.meta.n_rounds, failure=ep.meta.failure,
                              timings={k: ep.meta.timings.get(k, 0.0) for k in TIMING_KEYS + ("reset",)})
+            hinted = sum(bool(r.hint and r.hint.strip()) for r in ep.rounds)
+            if ep.meta.success and hinted < cfg.min_hints:
+                # Successful but not user-guided enough: not kept, and not a failure to keep apart either.
+                res.failure = f"{hinted} hints, fewer than --min-hints {cfg.min_hints}"
+                return res
             t = time.perf_counter()
             with interrupts_deferred():
                 if ep.meta.success:

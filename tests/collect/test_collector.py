@@ -138,8 +138,23 @@ def test_failed_episodes_are_dropped_or_kept_apart(tmp_path: Path):
     assert not list(rmdata.iter_episodes(out))
 
 
+def test_min_hints_keeps_only_user_guided_episodes(tmp_path: Path):
+    # Successful episodes with no hint: kept by default, not kept with --min-hints 1 (and not kept apart either).
+    cfg = CollectConfig(episodes=2, out=tmp_path / "a", progress=False)
+    assert run_collect(cfg, sim=FakeStackSim(), teacher=ScriptedTeacher(), annotator=NoAnnotator()).kept == 2
+    cfg = CollectConfig(episodes=2, out=tmp_path / "b", progress=False, min_hints=1, keep_failed=True)
+    s = run_collect(cfg, sim=FakeStackSim(), teacher=ScriptedTeacher(), annotator=NoAnnotator())
+    assert (s.kept, s.failed_kept) == (0, 0) and not list((tmp_path / "b").rglob("*.mcap"))
+    # With a hint in every episode, they are kept.
+    hints = tmp_path / "hints.txt"
+    hints.write_text("\nMove above the cube first.\n", encoding="utf-8")
+    cfg = CollectConfig(episodes=2, out=tmp_path / "c", progress=False, min_hints=1, annotator="replay", hints=hints)
+    assert run_collect(cfg, sim=FakeStackSim(), teacher=ScriptedTeacher()).kept == 2
+
+
 @pytest.mark.parametrize("field,value,needle", [
     ("task", "fly_to_moon", "unknown task 'fly_to_moon'"),
+    ("min_hints", -1, "--min-hints"),
     ("episodes", 0, "--episodes"),
     ("max_rounds", 0, "--max-rounds"),
     ("teacher_noise", 1.5, "--teacher-noise"),
