@@ -29,6 +29,7 @@ RETRY_RAISE = 0.03  # m: a pose reported unreachable is asked for again this muc
 # (dx, dz) tried in turn instead of an unreachable pose: higher first (the arm has more room above), then nearer the
 # robot's base (-x).
 RETRY_OFFSETS = tuple([(0.0, RETRY_RAISE * k) for k in (1, 2)] + [(-RETRY_RAISE * k, RETRY_RAISE) for k in range(1, 9)])
+MIN_HEIGHT = 0.001  # m: only a degenerate (flat) box is read taller than it is, so that no height is zero
 TABLE_MARGIN = 0.005  # m: no goal ever puts the fingertips lower than this above the table top (z = 0)
 GRASP_TOLERANCE_DEG = 10.0  # the base prompt's grasp rule (lateral axis perpendicular to the part) within this
 
@@ -76,11 +77,15 @@ def grasp_height(p: Part) -> tuple[float, str]:
 
 def height_of(p: Part) -> float:
     """Vertical extent of a part resting on the table: its box's vertical extent, but never more than twice its centre
-    height (the table is z = 0, and a partial camera cloud inflates a tilted PCA box)."""
+    height (the table is z = 0, and a partial camera cloud inflates a tilted PCA box).
+
+    No floor beyond a degenerate box's: a thin part (a towel, 6 mm) is as thin as its row says, so that the heights
+    the reasoning derives from it are the ones a reader derives from the table (``rmdata audit``'s
+    statement_vs_table row)."""
     if is_round(p):
         return float(max(p.size[0], p.size[1]))
     ext = p.size[0] * abs(p.longitudinal[2]) + p.size[1] * abs(p.binormal[2]) + p.size[2] * abs(p.normal[2])
-    return float(max(0.01, min(ext, 2.0 * p.center[2])))
+    return float(max(MIN_HEIGHT, min(ext, 2.0 * p.center[2])))
 
 
 def footprint(p: Part) -> float:
@@ -93,6 +98,14 @@ def footprint(p: Part) -> float:
 def grasp_binormal(p: Part, current: np.ndarray | None = None) -> tuple[np.ndarray, str]:
     """Gripper lateral (binormal) axis for a top-down grasp: horizontal and perpendicular to the part's longitudinal
     axis. For a near-cubic part any face axis is 'longitudinal', so use the most horizontal of its three axes."""
+    if is_round(p):
+        # A ball's box may come out cubic (the fit completes the sphere), but it has no faces to close on: any
+        # horizontal closing direction crosses its centre. Keep the current one so the gripper does not turn.
+        b = np.array([0.0, 1.0, 0.0]) if current is None else np.array([current[0], current[1], 0.0])
+        b = b / np.linalg.norm(b) if np.linalg.norm(b) > 0.2 else np.array([0.0, 1.0, 0.0])
+        return b, (f"the {p.name} is round, so any horizontal lateral axis closes across it; I keep the current "
+                   f"one, {vec_text(b)}, so the gripper does not turn" if current is not None else
+                   f"the {p.name} is round, so any horizontal lateral axis closes across it: {vec_text(b)}")
     axes = {"longitudinal": p.longitudinal, "binormal": p.binormal, "normal": p.normal}
     cubic = float(p.size.max()) < 1.3 * float(p.size.min())
     name = min(axes, key=lambda k: abs(axes[k][2])) if cubic else "longitudinal"
