@@ -170,7 +170,12 @@ def _card(args: argparse.Namespace) -> int:
     if path is None:
         return EXIT_USAGE
     stats = card_stats(iter_episodes(path))
-    print(card_json(stats) if args.json else render_card(stats, "mcap", path=str(path)))
+    if args.json:
+        print(card_json(stats))
+        return EXIT_OK
+    from rmdata.format.audit import AuditConfig, run_audit
+
+    print(render_card(stats, "mcap", path=str(path), audit=run_audit(AuditConfig(path=path))))
     return EXIT_OK
 
 

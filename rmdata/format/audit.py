@@ -83,6 +83,7 @@ class AuditConfig:
     path: Path
     also: tuple[Path, ...] = ()  # more dataset folders audited together with ``path`` (one task each, say)
     include_failed: bool = False  # also audit the episodes under failed/
+    tasks: tuple[str, ...] = ()  # audit only the episodes of these tasks (empty: all)
     json: bool = False  # the CLI prints JSON instead of tables (and shows no progress bar)
     progress: bool = False  # a progress bar on stderr, for more than PROGRESS_MIN_FILES files and a terminal
     max_examples: int = 10  # locations listed per check
@@ -517,7 +518,8 @@ def run_audit(cfg: AuditConfig) -> AuditReport:
             if ep is None:
                 unreadable.append(FileProblem(name, problem or "unreadable"))
             else:
-                tally.add(ep, name)
+                if not cfg.tasks or ep.meta.task in cfg.tasks:
+                    tally.add(ep, name)
             advance()
     tasks = tuple(TaskRow(task, c["episodes"], c["rounds"], c["successes"], c["successes"] / c["episodes"],
                           c["mistakes"]) for task, c in sorted(tally.tasks.items()))

@@ -13,9 +13,13 @@ import json
 from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from rmdata.dialogue.reasoning import hint_kind
 from rmdata.records import Episode
+
+if TYPE_CHECKING:
+    from rmdata.format.audit import AuditReport
 
 SCENE_FORMAT = (
     "Each user turn holds the camera image and a table of the object parts: per part its centre, bounding-box size "
@@ -121,9 +125,22 @@ def _counts(c: Counter) -> str:
     return ", ".join(f"{k}: {v}" for k, v in c.most_common()) or "none"
 
 
+def audit_table(report: AuditReport) -> str:
+    """The audit's rows as a Markdown table, with its verdict: what a reader of the card can check for themselves
+    with ``rmdata audit``."""
+    cell = lambda text: str(text).replace("|", "\\|").replace("\n", " ")  # noqa: E731 - one table cell
+    lines = [f"`rmdata audit` over the {report.episodes} episodes: **{report.verdict}**.", "",
+             "| check | measured | threshold | verdict |", "|---|---|---|---|"]
+    lines += [f"| {cell(c.key)}: {cell(c.title)} | {cell(c.value)} | {cell(c.threshold)} | {c.verdict} |"
+              for c in report.checks]
+    return "\n".join(lines)
+
+
 def render_card(stats: CardStats, target: str = "mcap", *, path: str = ".", repo_id: str = "rmdata/episodes",
-                title: str = "rmdata dialogues", license: str = "apache-2.0", extra: str = "") -> str:
-    """The card's Markdown: the hub's YAML header, then the body. ``path`` is where the loading snippet looks."""
+                title: str = "rmdata dialogues", license: str = "apache-2.0", extra: str = "",
+                audit: AuditReport | None = None) -> str:
+    """The card's Markdown: the hub's YAML header, then the body. ``path`` is where the loading snippet looks;
+    ``audit``, the audit of the episodes it describes, goes in as a table."""
     if target not in LOADERS:
         raise ValueError(f"no card layout for {target!r}; known: {', '.join(LOADERS)}")
     what, loader = LOADERS[target]
@@ -151,6 +168,8 @@ def render_card(stats: CardStats, target: str = "mcap", *, path: str = ".", repo
               f"- Rounds with a recorded teacher mistake: {_counts(stats.mistakes)}",
               f"- Simulators: {_counts(stats.simulators)}", "",
               "## Scene information", "", SCENE_FORMAT, "", "## Action format", "", ACTION_FORMAT, ""]
+    if audit is not None:
+        lines += ["## Audit", "", audit_table(audit), ""]
     if extra:
         lines += [extra.rstrip(), ""]
     lines += ["## How to load", "", "```python", loader.format(path=path, repo_id=repo_id), "```", ""]
@@ -164,4 +183,5 @@ def card_json(stats: CardStats) -> str:
                       indent=2, sort_keys=True)
 
 
-__all__ = ["ACTION_FORMAT", "LOADERS", "SCENE_FORMAT", "CardStats", "card_json", "card_stats", "render_card"]
+__all__ = ["ACTION_FORMAT", "LOADERS", "SCENE_FORMAT", "CardStats", "audit_table", "card_json", "card_stats",
+           "render_card"]

@@ -71,9 +71,13 @@ def run_export(req: ExportRequest) -> ExportSummary:
 
 def write_card(req: ExportRequest, out: Path) -> Path:
     """README.md in ``out``, counted from the episodes the export took (atomically: a card is never half there)."""
-    stats = card_stats(s.episode for s in iter_selected(req.selection))
+    from rmdata.format.audit import AuditConfig, run_audit
+
+    sel = req.selection
+    stats = card_stats(s.episode for s in iter_selected(sel))
+    audit = run_audit(AuditConfig(path=sel.source, include_failed=not sel.success_only, tasks=tuple(sel.tasks)))
     text = render_card(stats, req.target, path=str(out), repo_id=req.repo_id,
-                       title=f"rmdata dialogues ({req.target} export)")
+                       title=f"rmdata dialogues ({req.target} export)", audit=audit)
     out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(out / "README.md", text)
     return out / "README.md"

@@ -62,3 +62,26 @@ def test_rmdata_card_prints_the_card_and_its_numbers(tmp_path):
     p = subprocess.run([sys.executable, "-m", "rmdata", "card", str(tmp_path / "nope")], capture_output=True,
                        text=True, timeout=120)
     assert p.returncode == 2 and "Traceback" not in p.stderr
+
+
+def test_every_card_holds_the_audit_table(tmp_path):
+    ds = _dataset(tmp_path)
+    p = subprocess.run([sys.executable, "-m", "rmdata", "card", str(ds)], capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 0, p.stderr
+    section = p.stdout.split("## Audit", 1)[1].split("\n## ", 1)[0]
+    from rmdata.format.audit import AuditConfig, run_audit
+
+    report = run_audit(AuditConfig(path=ds))
+    assert f"over the {report.episodes} episodes: **{report.verdict}**" in section
+    for c in report.checks:  # every row, with what it measured and its verdict
+        assert f"| {c.key}: " in section and f"| {c.verdict} |" in section
+    rows = [line for line in section.splitlines() if line.startswith("| ") and not line.startswith("| check")]
+    assert len(rows) == len(report.checks)
+    # An export's card has it too.
+    from rmdata.format.export import ExportSelection
+    from rmdata.format.exporters import ExportRequest, write_card
+
+    card = write_card(ExportRequest(selection=ExportSelection(source=ds), target="trl", out=tmp_path / "x"),
+                      tmp_path / "x").read_text(encoding="utf-8")
+    assert "## Audit" in card and "| hint_truth: " in card

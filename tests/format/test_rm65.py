@@ -32,6 +32,10 @@ def test_rm65_passes_the_audit_and_its_card_matches_info():
     assert (stats.episodes, stats.successes, stats.rounds) == (info["episodes"], info["successes"],
                                                               info["total_rounds"])
     card = (RM65 / "README.md").read_text(encoding="utf-8")
+    # The card holds the audit's table, as it stands now, and every dialogue is user-guided (the paper's set).
+    assert f"over the {report.episodes} episodes: **PASS**" in card
+    assert all(f"| {c.key}: " in card for c in report.checks)
+    assert all(any(r.hint for r in ep.rounds) for ep in iter_episodes(RM65))
     assert f"{stats.episodes} episodes ({stats.successes} successful, 100 %) with {stats.rounds} rounds" in card
     for task, t in stats.tasks.items():
         assert f"| {task} | {t['episodes']} | {t['successes']} |" in card
