@@ -35,9 +35,9 @@ warns, 1 when one does, 2 when the path is not a dataset folder. Files that do n
                         perpendicular to the part's longitudinal axis (0)
   standalone            ACTIONs that open or close the gripper and also move it more than 1 cm: the base prompt
                         makes opening/closing a standalone step (0)
-  axis_jumps            share of part pairs in consecutive rounds where the part stayed put (< 5 mm) but its
-                        longitudinal axis turned more than 60 deg, sign-free (<= 0.5 %); the detail counts
-                        the elongated parts apart (a cube's axes are not determined)
+  axis_jumps            share of elongated-part pairs in consecutive rounds where the part stayed put (< 5 mm)
+                        but its longitudinal axis turned more than 60 deg, sign-free (<= 0.5 %); a cube's or
+                        a ball's axes are not determined by its shape: the detail counts all parts
   size_jumps            share of the same pairs whose size changed more than 5 mm (<= 5 %)
   generic_hints         share of hints that are generic praise; the detail lists every hint kind (<= 20 %)
   mistake_named         share of recorded teacher mistakes whose next hint names the mistake (>= 90 %)
@@ -45,8 +45,18 @@ warns, 1 when one does, 2 when the path is not a dataset folder. Files that do n
   unhinted_mistakes     recorded mistakes followed by no hint at all (informs)
   hint_taken_up         share of hinted rounds whose answer (as collected) quotes the hint or speaks of it (>= 90 %)
   hint_echo             folded turns that quote their hint again or speak of a hint, past the hint itself (0)
-  hint_voice            share of folded hint lines that say "you" or give an order, not the model's own voice
-                        (informs)
+  hint_truth            hint claims (offsets, heights, axes, how far a part moved, "right over", "could not
+                        reach"...) that the stored tables contradict, re-derived from the table of the round
+                        the hint opens and the one before: lengths 1 mm, cm 3 mm, axes 2 deg (0)
+  hint_voice            share of folded hint lines (the first line of the model's own reasoning) that say
+                        "you" or give an order: judged for self-talk forms and scripted hints (0 %); a
+                        person's hints folded as typed are reported only
+  mistake_variety       recorded mistakes' sizes (restated centre or height vs the table, to the mm): per kind
+                        with >= 5, distinct sizes >= 50 %; per seed with >= 4 tasks that erred, at most 50 %
+                        of them share a first mistake (round and kind)
+  statement_vs_table    restated part rows and gripper line, derived heights (top, bottom, hangs below,
+                        surface), orientation lines vs the target (5 deg), shape words (a ball is round),
+                        drawer contradictions and the retry sentence's reason, against the table (1 mm) (0)
   repeat_after_failure  rounds that did not reach their goal followed by the same ACTION (1 mm, same gripper) (0)
   templates             reasoning sentences with numbers as # and vectors as [#]: distinct templates, and how
                         many cover half the sentences; warns when the top 10 cover more than 50 % (judged from

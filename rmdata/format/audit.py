@@ -18,9 +18,10 @@ listed and skipped. The thresholds are ``AuditConfig`` fields. The checks, by ke
   part (the scene part nearest in xy within 5 cm, longest side ≥ 1.3 × its shortest): the gripper's binormal must
   be within 10° of perpendicular to the part's longitudinal axis, as the base prompt asks. Threshold 0.
 - ``standalone``: ACTIONs that open or close the gripper and move it more than 1 cm (a standalone step). Threshold 0.
-- ``axis_jumps``: of the (part, two consecutive rounds) pairs in which a part stayed put (centre moved < 5 mm), the
-  share whose longitudinal axis turned more than 60° (sign-free): the scene table flip-flops. Threshold ≤ 0.5 %.
-  The detail counts the elongated parts apart: a cube's axes are not determined, so they may turn freely.
+- ``axis_jumps``: of the (elongated part, two consecutive rounds) pairs in which the part stayed put (centre moved
+  < 5 mm), the share whose longitudinal axis turned more than 60° (sign-free): the scene table flip-flops. Threshold
+  ≤ 0.5 %. A cube's or a ball's axes are not determined by its shape, so they may turn freely: the detail counts
+  all parts.
 - ``size_jumps``: the share of the same pairs whose size changed more than 5 mm. Threshold ≤ 5 %.
 - ``generic_hints``: share of hints of a generic kind (``rmdata.dialogue.reasoning.GENERIC_KINDS``: praise); the detail
   gives the share of every kind. Threshold ≤ 20 %.
@@ -31,6 +32,8 @@ listed and skipped. The thresholds are ``AuditConfig`` fields. The checks, by ke
   it (``audit_text.takes_up_hint``): the teacher read it. Threshold ≥ 90 %.
 - ``hint_echo``: folded turns that, past the hint opening their reasoning, quote it again or speak of a hint
   (``audit_text.echoes_hint``): self-talk about a hint the folded dialogue no longer holds. Threshold 0.
+- ``statement_vs_table``: restated numbers, derived heights and orientation lines against the table and the target
+  (see ``audit_statements``).
 - ``hint_truth``, ``hint_voice``, ``mistake_variety``: whether hints' claims hold in the tables, whether folded hint
   lines speak in the model's own voice (judged for self-talk and scripted hints; a person's typed ones reported),
   and whether mistakes vary in size and schedule: see ``audit_truth``.
@@ -59,6 +62,7 @@ from rmdata.dialogue.reasoning import GENERIC_KINDS, MISTAKE_HINT, hint_kind
 from rmdata.dialogue.representation import AXIS, Representation, get_representation, stated_target_in
 from rmdata.errors import ConfigError, EpisodeFormatError
 from rmdata.format.audit_rows import INFO, NA, PASS, WARN, CheckRow, Flags, count_row, na, pct, share_row
+from rmdata.format.audit_statements import StatementTally, statement_row
 from rmdata.format.audit_text import (
     echoes_hint,
     format_problem,
@@ -241,6 +245,7 @@ class _Tally(Flags):
         super().__init__(cfg.max_examples)
         self.cfg = cfg
         self.truth = TruthTally(cfg.max_examples)
+        self.statements = StatementTally(cfg.max_examples)
         self.hint_kinds: Counter[str] = Counter()
         self.templates: Counter[str] = Counter()
         self.worst_grasp_deg: float | None = None
@@ -256,6 +261,7 @@ class _Tally(Flags):
         self.n["rounds"] += len(ep.rounds)
         self._turns(ep, name)
         self.truth.add(ep, name)
+        self.statements.add(ep, name)
         try:
             rep = get_representation(ep.meta.representation)
         except ConfigError:
@@ -352,8 +358,9 @@ class _Tally(Flags):
             self.n["still_pairs_elongated"] += elongated
             deg = direction_angle_deg(p.longitudinal, q.longitudinal, signed=False)
             if deg > cfg.axis_jump_deg:
-                self.n["axis_jump_elongated"] += elongated
-                self.flag("axis_jump", f"{where}: {name} turned {deg:.0f}°")
+                self.n["axis_jump"] += 1
+                if elongated:
+                    self.flag("axis_jump_elongated", f"{where}: {name} turned {deg:.0f}°")
             ds = float(np.abs(q.size - p.size).max())
             if ds > cfg.size_jump_m:
                 self.flag("size_jump", f"{where}: {name} size changed {ds * 1000:.0f} mm")
@@ -408,10 +415,12 @@ def _rows(t: _Tally, files: int, unreadable: list[FileProblem]) -> list[CheckRow
         _grasp_row(t),
         count_row(t, "standalone", "open/close that also moves > 1 cm", "standalone_bad", n["gripper_changes"],
                    "gripper changes", cfg.standalone_max, "no ACTION opens or closes the gripper"),
-        share_row(t, "axis_jumps", "still part's axis jumps > 60°", n["axis_jump"], n["still_pairs"],
-                   at_most=cfg.axis_jump_max_share, why_na="no part stays put between two rounds", flag="axis_jump",
-                   detail=f"{n['axis_jump_elongated']} of {n['still_pairs_elongated']} pairs of elongated parts",
-                   counts={"elongated": n["axis_jump_elongated"], "elongated_of": n["still_pairs_elongated"]}),
+        share_row(t, "axis_jumps", "still elongated part's axis jumps > 60°", n["axis_jump_elongated"],
+                   n["still_pairs_elongated"], at_most=cfg.axis_jump_max_share,
+                   why_na="no elongated part stays put between two rounds", flag="axis_jump_elongated",
+                   detail=f"of all parts: {n['axis_jump']} of {n['still_pairs']} pairs (a cube's or a ball's axes "
+                          "are not determined by its shape, so they are not judged)",
+                   counts={"all": n["axis_jump"], "all_of": n["still_pairs"]}),
         share_row(t, "size_jumps", "still part's size changes > 5 mm", n["size_jump"], n["still_pairs"],
                    at_most=cfg.size_jump_max_share, why_na="no part stays put between two rounds", flag="size_jump"),
         _hint_row(t),
@@ -421,6 +430,7 @@ def _rows(t: _Tally, files: int, unreadable: list[FileProblem]) -> list[CheckRow
         count_row(t, "hint_echo", "folded turns that quote or speak of their hint again", "hint_echo",
                    n["folded_hints"], "folded hints", cfg.hint_echo_max, "no folded hints"),
         *truth_rows(t.truth),
+        statement_row(t.statements),
         count_row(t, "repeat_after_failure", "same ACTION after a failed one", "repeat", n["failures"],
                    "unreached rounds", cfg.repeat_max, "no unreached round is followed by another"),
         _template_row(t),

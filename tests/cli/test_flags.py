@@ -35,7 +35,7 @@ EVAL_ONLY = {"action", "runs", "paper"}
 # Every flag as today's CLI spells it (the README's Commands section; scripts call them).
 TODAY = {
     "collect": {"--task", "--episodes", "--out", "--teacher", "--teacher-url", "--teacher-model", "--teacher-option",
-                "--annotator", "--live-view", "--hints", "--seed", "--max-rounds", "--keep-failed", "--executor",
+                "--annotator", "--live-view", "--hints", "--seed", "--max-rounds", "--keep-failed", "--min-hints", "--executor",
                 "--ray-address", "--ray-cpus-per-actor", "--transfer", "--end-on-parse-error", "--teacher-noise",
                 "--scene-source", "--view", "--variant", "--image-size", "--image-format", "--workers",
                 "--representation", "--no-progress", "--fold-rewrite", "--rewrite-url", "--rewrite-model"},
@@ -137,6 +137,7 @@ ROUND_TRIP = {
         "seed": (["--seed", "11"], 11),
         "max_rounds": (["--max-rounds", "4"], 4),
         "keep_failed": (["--keep-failed"], True),
+        "min_hints": (["--min-hints", "2"], 2),
         "teacher_noise": (["--teacher-noise", "0.3"], 0.3),
         "scene_source": (["--scene-source", "mesh"], "mesh"),
         "view": (["--view", "2"], "2"),

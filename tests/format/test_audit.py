@@ -38,7 +38,8 @@ ACROSS_HANDLE = [S, -S, 0.0]  # perpendicular to make_scene's handle, whose long
 ALONG_HANDLE = [S, S, 0.0]
 CHECKS = ["files", "format", "target", "below_table", "grasp_axis", "standalone", "axis_jumps", "size_jumps",
           "generic_hints", "mistake_named", "praise_after_mistake", "unhinted_mistakes", "hint_taken_up",
-          "hint_echo", "hint_truth", "hint_voice", "mistake_variety", "repeat_after_failure", "templates",
+          "hint_echo", "hint_truth", "hint_voice", "mistake_variety", "statement_vs_table", "repeat_after_failure",
+          "templates",
           "image_mentions"]
 
 
@@ -128,7 +129,7 @@ def test_a_clean_dataset_passes_every_check_that_applies(tmp_path):
     assert grasp.counts["of"] == 1 and grasp.counts["grasps"] == 2 and grasp.counts["worst_angle_deg"] == \
         pytest.approx(90.0)
     jumps = report.check("axis_jumps")  # 2 parts x 3 round pairs x 2 episodes, all still; one part elongated
-    assert (jumps.counts["of"], jumps.counts["elongated_of"]) == (12, 6)
+    assert (jumps.counts["all_of"], jumps.counts["of"]) == (12, 6)
     assert report.exit_code == 0 and (report.episodes, report.rounds, report.files) == (2, 8, 2)
     assert [(t.task, t.episodes, t.rounds, t.success_share, t.teacher_mistakes) for t in report.tasks] == \
         [("pick_cube", 1, 4, 1.0, 0), ("pick_handle", 1, 4, 1.0, 0)]
@@ -216,7 +217,6 @@ def _repeat_after_unreachable(ep):
     (_below_table, {"below_table"}),
     (_grasp_along, {"grasp_axis"}),
     (_close_moves, {"standalone"}),
-    (_axis_jump, {"axis_jumps"}),
     (_handle_axis_jump, {"axis_jumps"}),
     (_size_jump, {"size_jumps"}),
     # The praise is also one of only three hints in the two episodes: a third of all hints are generic.
@@ -243,8 +243,9 @@ def test_the_flagged_values_are_measured(tmp_path):
     assert "3.0 cm" in r.check("standalone").examples[0]
     cube, handle = (audit(dataset(tmp_path, make(clean_episode()), name=make.__name__)).check("axis_jumps")
                     for make in (_axis_jump, _handle_axis_jump))
-    assert (cube.counts["count"], cube.counts["elongated"]) == (2, 0)
-    assert (handle.counts["count"], handle.counts["elongated"]) == (1, 1) and "mug/handle turned 90" in \
+    # A cube's axes may turn (they are not determined by its shape): counted, not judged.
+    assert (cube.counts["all"], cube.counts["count"], cube.verdict) == (2, 0, PASS)
+    assert (handle.counts["all"], handle.counts["count"]) == (1, 1) and "mug/handle turned 90" in \
         handle.examples[0]
 
 

@@ -58,6 +58,10 @@ from rmdata.scene.pose import direction_angle_deg
 
 NOISE_KINDS = noise.NOISE_KINDS
 UNREACHABLE_FEEDBACK = "The last move did not reach its target"  # how the loop's feedback line starts
+_FEEDBACK_WHY_RE = re.compile(re.escape(UNREACHABLE_FEEDBACK) + r": (.+?)\.(?=\s|$)", re.S)
+_STOPPED_RE = re.compile(r"stopped (\d+(?:\.\d+)?) cm")
+# A move that stopped nearer its goal than this was blocked (a part in the way) or missed, not out of the arm's reach.
+REACH_SHORT_M = 0.03
 
 DONE_CLAIM = "is already where the task wants it"  # how an answer says the part needs no more moving
 GRASP_ALIGN_XY = 0.015  # m: the gripper counts as over a part to grasp within this (the annotator says 2 cm is off)
@@ -125,12 +129,14 @@ class ScriptedTeacher:
         plan = plan_from_instruction(instruction)
         answers = [m.text for m in conversation.messages if m.role == "assistant"]
         parse = self.rep.parse_action
+        refused = list(_unreachable_actions(conversation, parse))
         turn = Turn(hint=users[-1].hint, last_action=_last_action(conversation, parse),
                     claimed_done=any(DONE_CLAIM in a for a in answers),
                     replacing=any(REPLACE_CLAIM in a for a in answers),
                     told_off=any(hint_kind(m.hint) == "off_xy" for m in users),
                     orientation_fixed=any(FIXED_CLAIM in a for a in answers),
-                    unreachable=tuple(_unreachable_actions(conversation, parse)), first=len(users) == 1)
+                    unreachable=tuple(a for a, _ in refused), unreachable_why=tuple(w for _, w in refused),
+                    first=len(users) == 1)
         # The phrasing follows from the episode's first prompt (its scene, so its seed) and nothing else: an episode
         # speaks alike in every turn, on a resume, and through a server that knows no episode seeds.
         voice = Voice(f"{self.seed}-{hashlib.sha256(users[0].text.encode()).hexdigest()[:16]}")
@@ -162,6 +168,7 @@ class Turn:
     hint: str | None = None
     last_action: GoalPose | None = None
     unreachable: tuple[GoalPose, ...] = ()  # every earlier ACTION the loop reported it could not reach
+    unreachable_why: tuple[str, ...] = ()  # what the loop said of each (the simulator's outcome message), in order
     first: bool = True  # the conversation's first answer: the plan is set out in full
     claimed_done: bool = False  # an earlier answer said the part already lay where the task wants it
     replacing: bool = False  # an earlier answer set out to pick the part up again and place it more precisely
@@ -180,14 +187,31 @@ def _last_action(conversation: Conversation, parse=parse_action) -> GoalPose | N
 
 
 def _unreachable_actions(conversation: Conversation, parse=parse_action):
-    """The ACTIONs whose next user turn says the move did not reach its target."""
+    """The ACTIONs whose next user turn says the move did not reach its target, each with what it says of why."""
     msgs = conversation.messages
     for prev, nxt in zip(msgs, msgs[1:], strict=False):
         if prev.role == "assistant" and nxt.role == "user" and UNREACHABLE_FEEDBACK in nxt.text:
+            why = _FEEDBACK_WHY_RE.search(nxt.text)
             try:
-                yield parse(prev.text)
+                yield parse(prev.text), why.group(1).strip() if why else ""
             except ActionParseError:
                 continue
+
+
+def out_of_reach(why: str) -> bool:
+    """Does the loop's message say the arm could not reach the pose (the goal lay outside what the arm can reach,
+    or it stopped far short), rather than that something stopped it a little short (a part in the way, a miss)?"""
+    if why.startswith("the target is out of reach"):
+        return True
+    stopped = _STOPPED_RE.search(why)
+    return stopped is not None and float(stopped.group(1)) / 100 >= REACH_SHORT_M
+
+
+def _same_pose(a: GoalPose, q: np.ndarray, l: np.ndarray, b: np.ndarray, grip: int) -> bool:
+    return (int(a.gripper) == grip
+            and float(np.abs(np.round(q, 3) - np.round(a.position, 3)).max()) < 0.0015
+            and float(np.abs(np.round(l, 3) - np.round(a.longitudinal, 3)).max()) < 0.035
+            and float(np.abs(np.round(b, 3) - np.round(a.binormal, 3)).max()) < 0.035)
 
 
 def _action_of(answer: str) -> str:
@@ -265,9 +289,16 @@ class _Solver:
                 p = asked + [dx, 0.0, dz]
                 if not self.refuses(p, l, b, grip):
                     break
-            self.say(f"An earlier move asked for {vec_text(asked)} and did not reach it, so I do not ask for it "
-                     f"again: I aim {dz:.2f} m higher" + (f" and {-dx:.2f} m nearer the robot" if dx else "")
-                     + f", at {vec_text(p)}, where the arm has more room.")
+            shift = f"{dz:.2f} m higher" + (f" and {-dx:.2f} m nearer the robot" if dx else "")
+            why = self.refused_why(asked, l, b, grip)
+            if out_of_reach(why):
+                self.say(f"An earlier move asked for {vec_text(asked)} and did not reach it, so I do not ask for it "
+                         f"again: I aim {shift}, at {vec_text(p)}, where the arm has more room.")
+            else:
+                # Stopped a little short: something was in the way (the part itself, pressed on), not the arm's reach.
+                self.say(f"An earlier move asked for {vec_text(asked)} and stopped short of it "
+                         f"({why or 'no reason given'}); asking for it again would end the same way, so I aim "
+                         f"{shift}, at {vec_text(p)}.")
         if self.euler:
             return oracle_euler.answer(self.lines[:n_scene], self.lines[n_scene:], GoalPose(p, l, b, grip), g,
                                        self._source_part(), nxt)
@@ -280,14 +311,15 @@ class _Solver:
         except ValueError:
             return None
 
+    def refused_why(self, q: np.ndarray, l: np.ndarray, b: np.ndarray, grip: int) -> str:
+        """What the loop said of the earlier unreachable ACTION that is this very pose ("" if none)."""
+        return next((w for a, w in zip(self.turn.unreachable, self.turn.unreachable_why, strict=False)
+                     if _same_pose(a, q, l, b, grip)), "")
+
     def refuses(self, q: np.ndarray, l: np.ndarray, b: np.ndarray, grip: int) -> bool:
         """Is this the very pose of an earlier unreachable ACTION: same position, axes and gripper? (A pose asked
         before with other axes may have failed for its axes alone.)"""
-        return any(int(a.gripper) == grip
-                   and float(np.abs(np.round(q, 3) - np.round(a.position, 3)).max()) < 0.0015
-                   and float(np.abs(np.round(l, 3) - np.round(a.longitudinal, 3)).max()) < 0.035
-                   and float(np.abs(np.round(b, 3) - np.round(a.binormal, 3)).max()) < 0.035
-                   for a in self.turn.unreachable)
+        return any(_same_pose(a, q, l, b, grip) for a in self.turn.unreachable)
 
     def reaction(self, hint: str) -> str:
         """The hint, quoted, and what it changes: the quantity it names, re-read from the table."""
@@ -469,9 +501,10 @@ class _Solver:
     def carry(self, src: Part, h_src: float, rel: Release):
         g = self.scene.gripper
         gp = g.position
-        # The part hangs below the TCP by the height at which it was grasped, i.e. about its half height.
-        below = max(0.0, gp[2] - (src.center[2] - h_src / 2))
-        below = min(below, h_src)
+        # The part hangs below the TCP by the height at which it was grasped: the gripper's z less the part's bottom,
+        # as the table gives them. Not clipped to the part's height: the reasoning says the number a reader derives
+        # from the table (a TCP a little above a thin part's top hangs it a little more than its height below).
+        below = max(0.0, float(gp[2] - (src.center[2] - h_src / 2)))
         place_z = rel.top + below + PLACE_CLEARANCE
         carry_z = max(rel.top, 0.05) + below + TRANSPORT_CLEARANCE
         goal_xy = rel.xy
