@@ -98,8 +98,12 @@ def test_collect_in_the_real_simulator_then_validate_and_info(tmp_path: Path):
     assert any(hint_kind(h) not in GENERIC_KINDS for h in hints), hints  # a hint that names a problem, not praise
     assistant = [m.text for ep in eps for m in ep.folded if m.role == "assistant"]
     assert all(t.startswith("<think>\n") for t in assistant)  # the base prompt's format survives the fold
-    opened = [t for t in assistant if t.split("\n")[1] in hints]  # a hint is the first line of the reasoning
-    assert len(opened) == len(hints) and all(any(t.startswith(f"<think>\n{h}\n") for t in opened) for h in hints)
+    # Each hint's self-talk form (the scripted annotator writes one for every hint) is the first line of the
+    # reasoning, the hint as typed is kept in the round and the unfolded dialogue.
+    folded = [r.hint_self_talk for ep in eps for r in ep.rounds if r.hint]
+    assert all(folded) and len(folded) == len(hints)
+    opened = [t for t in assistant if t.split("\n")[1] in folded]
+    assert len(opened) == len(folded) and all(any(t.startswith(f"<think>\n{h}\n") for t in opened) for h in folded)
     for ep in eps:
         assert ep.meta.task == "stack_cube" and ep.meta.env_id == "RmStackCube-v1"
         assert ep.rounds[0].image is not None and ep.rounds[0].image.data[:2] == b"\xff\xd8"  # JPEG
