@@ -120,7 +120,8 @@ def stated_parts(text: str) -> list[StatedPart]:
 
 # What a hint is about, tried in order; each kind is named by the words a hint of that kind must contain.
 HINT_KINDS: tuple[tuple[str, re.Pattern[str]], ...] = (
-    ("off_xy", re.compile(r"\boff in [xy]\b|\bmis-?read\b.*\bcent(?:re|er)\b", re.I)),
+    # a misread centre x or y; a misread centre z is a height, and says "too low"
+    ("off_xy", re.compile(r"\boff in [xy]\b|\bmis-?read\b.*\bcent(?:re|er)(?: [xy]\b|(?! z\b))", re.I)),
     ("too_low", re.compile(r"\btoo low\b|\bhit the table\b|\bbelow the table\b", re.I)),
     ("wrong_axis", re.compile(r"\blateral axis\b|\baxis\b.*\bperpendicular\b|\bturn the fingers\b", re.I)),
     ("early_close", re.compile(r"\btoo early\b|\bclose the gripper only when\b", re.I)),

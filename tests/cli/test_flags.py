@@ -35,9 +35,9 @@ EVAL_ONLY = {"action", "runs", "paper"}
 # Every flag as today's CLI spells it (the README's Commands section; scripts call them).
 TODAY = {
     "collect": {"--task", "--episodes", "--out", "--teacher", "--teacher-url", "--teacher-model", "--teacher-option",
-                "--annotator", "--live-view", "--hints", "--seed", "--max-rounds", "--keep-failed", "--min-hints", "--executor",
-                "--ray-address", "--ray-cpus-per-actor", "--transfer", "--end-on-parse-error", "--teacher-noise",
-                "--scene-source", "--view", "--variant", "--image-size", "--image-format", "--workers",
+                "--annotator", "--live-view", "--hints", "--seed", "--max-rounds", "--keep-failed", "--executor",
+                "--min-hints", "--ray-address", "--ray-cpus-per-actor", "--transfer", "--end-on-parse-error",
+                "--teacher-noise", "--scene-source", "--view", "--variant", "--image-size", "--image-format", "--workers",
                 "--representation", "--no-progress", "--fold-rewrite", "--rewrite-url", "--rewrite-model"},
     "eval": {"--policy", "--policy-url", "--policy-model", "--policy-option", "--tasks", "--episodes", "--view",
              "--seed", "--max-rounds", "--workers", "--representation", "--image-size", "--out", "--paper",

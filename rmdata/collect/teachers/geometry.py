@@ -98,14 +98,6 @@ def footprint(p: Part) -> float:
 def grasp_binormal(p: Part, current: np.ndarray | None = None) -> tuple[np.ndarray, str]:
     """Gripper lateral (binormal) axis for a top-down grasp: horizontal and perpendicular to the part's longitudinal
     axis. For a near-cubic part any face axis is 'longitudinal', so use the most horizontal of its three axes."""
-    if is_round(p):
-        # A ball's box may come out cubic (the fit completes the sphere), but it has no faces to close on: any
-        # horizontal closing direction crosses its centre. Keep the current one so the gripper does not turn.
-        b = np.array([0.0, 1.0, 0.0]) if current is None else np.array([current[0], current[1], 0.0])
-        b = b / np.linalg.norm(b) if np.linalg.norm(b) > 0.2 else np.array([0.0, 1.0, 0.0])
-        return b, (f"the {p.name} is round, so any horizontal lateral axis closes across it; I keep the current "
-                   f"one, {vec_text(b)}, so the gripper does not turn" if current is not None else
-                   f"the {p.name} is round, so any horizontal lateral axis closes across it: {vec_text(b)}")
     axes = {"longitudinal": p.longitudinal, "binormal": p.binormal, "normal": p.normal}
     cubic = float(p.size.max()) < 1.3 * float(p.size.min())
     name = min(axes, key=lambda k: abs(axes[k][2])) if cubic else "longitudinal"
@@ -124,6 +116,12 @@ def grasp_binormal(p: Part, current: np.ndarray | None = None) -> tuple[np.ndarr
     flipped = float(b @ ref) < 0
     if flipped:
         b = -b
+    if is_round(p):
+        # A ball has no faces to close on: any horizontal closing direction crosses its centre. Its box (from the
+        # cap the camera sees) may still be elongated, and across it is the direction the base prompt's rule and the
+        # audit ask for, so that is the one taken; the words say why any would do.
+        return b, (f"the {p.name} is round, so any horizontal lateral axis closes across it; I take the one "
+                   f"perpendicular to its box's {name} axis ({vec_text(a)}): {vec_text(b)}")
     why = (f"its {name} axis projected on the table is {vec_text(a)}"
            f"{' (the part is nearly cubic, so I use its most horizontal axis)' if cubic else ''}; "
            f"a horizontal vector perpendicular to it is {vec_text(b)}"
