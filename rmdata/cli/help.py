@@ -31,8 +31,8 @@ warns, 1 when one does, 2 when the path is not a dataset folder. Files that do n
                         turns with no target line are counted, not judged
   below_table           ACTIONs with z < 0: the table top is z = 0 in every task's world frame (0)
   grasp_axis            grasps (close while the scene's gripper is open) of an elongated part (the nearest in xy
-                        within 5 cm, longest side >= 1.3 x shortest) whose binormal is more than 10 deg from
-                        perpendicular to the part's longitudinal axis (0)
+                        within 5 cm, longest side >= 1.3 x shortest, its top at most 5 cm below the gripper)
+                        whose binormal is more than 10 deg from perpendicular to its longitudinal axis (0)
   standalone            ACTIONs that open or close the gripper and also move it more than 1 cm: the base prompt
                         makes opening/closing a standalone step (0)
   axis_jumps            share of elongated-part pairs in consecutive rounds where the part stayed put (< 5 mm)

@@ -15,7 +15,8 @@ listed and skipped. The thresholds are ``AuditConfig`` fields. The checks, by ke
   axis by more than 2°, or the gripper. Turns without a target line are counted, not judged. Threshold 0.
 - ``below_table``: ACTIONs with z < 0 (the table top in every task's frame). Threshold 0.
 - ``grasp_axis``: grasps (an ACTION that closes the gripper while the scene's gripper is open) of an elongated
-  part (the scene part nearest in xy within 5 cm, longest side ≥ 1.3 × its shortest): the gripper's binormal must
+  part (the scene part nearest in xy within 5 cm, longest side ≥ 1.3 × its shortest, not more than 5 cm below the
+  closing gripper: a fist closed high in the air grasps nothing): the gripper's binormal must
   be within 10° of perpendicular to the part's longitudinal axis, as the base prompt asks. Threshold 0.
 - ``standalone``: ACTIONs that open or close the gripper and move it more than 1 cm (a standalone step). Threshold 0.
 - ``axis_jumps``: of the (elongated part, two consecutive rounds) pairs in which the part stayed put (centre moved
@@ -58,6 +59,7 @@ from typing import Any
 
 import numpy as np
 
+from rmdata.dialogue.hints import top_of
 from rmdata.dialogue.reasoning import GENERIC_KINDS, MISTAKE_HINT, hint_kind
 from rmdata.dialogue.representation import AXIS, Representation, get_representation, stated_target_in
 from rmdata.errors import ConfigError, EpisodeFormatError
@@ -98,6 +100,7 @@ class AuditConfig:
     table_z: float = 0.0
     below_table_max: int = 0
     grasp_radius_m: float = 0.05  # xy distance within which the nearest part is the grasped one
+    grasp_above_m: float = 0.05  # ...unless the gripper closes higher than this above its top
     elongated_ratio: float = 1.3  # size.max() >= ratio * size.min()
     grasp_angle_tol_deg: float = 10.0  # allowed deviation from 90° between binormal and part longitudinal
     grasp_max: int = 0
@@ -334,6 +337,8 @@ class _Tally(Flags):
         cfg = self.cfg
         self.n["grasps"] += 1
         part = _nearest_part(r.scene.parts, a.position, cfg.grasp_radius_m)
+        if part is not None and a.position[2] > top_of(part) + cfg.grasp_above_m:
+            part = None  # a fist closed in the air, high over the part (closing a drawer starts so): no grasp of it
         if part is None:
             self.n["grasps_no_part"] += 1
             return

@@ -394,3 +394,15 @@ def test_several_folders_are_audited_together_and_an_empty_one_is_refused(tmp_pa
     p = run("audit", str(a), str(empty))
     assert p.returncode == 2 and "holds no episodes" in p.stderr and "Traceback" not in p.stderr
     assert run("audit", str(a), str(b)).returncode == 1
+
+
+def test_a_fist_closed_high_above_an_elongated_part_is_no_grasp_of_it(tmp_path):
+    ep = clean_episode()
+    r = ep.rounds[2]
+    high = r.scene.part("mug/handle").center + [0.0, 0.0, 0.2]
+    fist = GoalPose(high, DOWN, ALONG_HANDLE, 1)  # along the handle, but 20 cm over it: closing a drawer's fist
+    ep = with_round(ep, 2, action=fist, scene=replace(r.scene, gripper=GripperPose(high, DOWN, ALONG_HANDLE, False)))
+    grasp = audit(dataset(tmp_path, ep)).check("grasp_axis")
+    assert grasp.verdict == NA and "no grasp of an elongated part (1 grasps)" in grasp.detail
+    low = with_round(ep, 2, action=replace(fist, position=high - [0.0, 0.0, 0.2]))  # at the handle: judged
+    assert audit(dataset(tmp_path, low, name="low")).check("grasp_axis").counts["flagged"] == 1
