@@ -52,8 +52,9 @@ warns, 1 when one does, 2 when the path is not a dataset folder. Files that do n
                         "you" or give an order: judged for self-talk forms and scripted hints (0 %); a
                         person's hints folded as typed are reported only
   mistake_variety       recorded mistakes' sizes (restated centre or height vs the table, to the mm): per kind
-                        with >= 5, distinct sizes >= 50 %; per seed with >= 4 tasks that erred, at most 50 %
-                        of them share a first mistake (round and kind)
+                        with >= 5, distinct sizes >= 50 %; per seed with >= 4 tasks that erred, no first
+                        mistake (round and kind) shared by more of them than chance allows at that schedule's
+                        rate over the dataset (binomial tail >= 0.1 %)
   statement_vs_table    restated part rows and gripper line, derived heights (top, bottom, hangs below,
                         surface), orientation lines vs the target (5 deg), shape words (a ball is round),
                         drawer contradictions and the retry sentence's reason, against the table (1 mm) (0)

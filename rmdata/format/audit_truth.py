@@ -14,11 +14,13 @@ real teacher's do:
   off the mistake turn: how far its restated centre (x or y; for too_low its height or centre z) is from the table, to
   the millimetre. Per kind with at least 5 sized mistakes, the distinct sizes must be at least half of them. Per
   episode seed with at least 4 tasks that made a mistake, at most half of those tasks may share the same first
-  mistake (round and kind).
+  mistake (round and kind) more often than chance allows: at the rate that schedule has over the whole dataset, the
+  chance of that many of the seed's tasks sharing it (binomial tail) must not be below 0.1 %.
 """
 
 from __future__ import annotations
 
+import math
 from collections import Counter, defaultdict
 
 import numpy as np
@@ -41,7 +43,10 @@ STILL_M = 0.005
 SIZED_MIN = 5  # mistakes of a kind before the spread of their sizes is judged
 DISTINCT_MIN_SHARE = 0.5
 SCHEDULE_MIN_TASKS = 4
-SCHEDULE_MAX_SHARE = 0.5
+# A seed's shared first mistake is flagged when, at the rate that schedule has over the whole dataset, so many of its
+# tasks sharing it would happen by chance less often than this: a schedule the seed sets, not a coincidence (at round
+# 0 only two kinds apply to a resting part, so five tasks of eight can share one by chance at a seed in a hundred).
+SCHEDULE_CHANCE = 0.001
 
 
 def _named(parts: tuple[Part, ...], name: str | None) -> Part | None:
@@ -207,9 +212,18 @@ def truth_rows(t: TruthTally) -> list[CheckRow]:
     return [truth, voice, _variety_row(t)]
 
 
+def _tail(n: int, k: int, p: float) -> float:
+    """P(X >= k) for X ~ Binomial(n, p).
+
+    >>> round(_tail(13, 11, 0.3), 5), round(_tail(8, 5, 0.2), 3)
+    (7e-05, 0.01)
+    """
+    return float(sum(math.comb(n, i) * p ** i * (1.0 - p) ** (n - i) for i in range(k, n + 1)))
+
+
 def _variety_row(t: TruthTally) -> CheckRow:
     title, threshold = "mistakes vary in size and schedule", (f"distinct sizes ≥ {100 * DISTINCT_MIN_SHARE:g} %, "
-                                                               f"shared schedule ≤ {100 * SCHEDULE_MAX_SHARE:g} %")
+                                                               f"shared schedule by chance ≥ {100 * SCHEDULE_CHANCE:g} %")
     if not t.first_mistake:
         return na("mistake_variety", title, threshold, "no teacher mistakes recorded")
     problems, parts = [], []
@@ -218,20 +232,23 @@ def _variety_row(t: TruthTally) -> CheckRow:
         parts.append(f"{kind}: {distinct} distinct sizes of {len(sizes)} ({min(sizes)}-{max(sizes)} mm)")
         if len(sizes) >= SIZED_MIN and distinct < DISTINCT_MIN_SHARE * len(sizes):
             problems.append(f"{kind}: {distinct} distinct sizes of {len(sizes)}")
-    worst, worst_seed = 0.0, None
+    overall = Counter(s for by_task in t.first_mistake.values() for s in by_task.values())
+    total = sum(overall.values())
+    worst, worst_seed, worst_p = 0.0, None, 1.0
     for seed, by_task in sorted(t.first_mistake.items()):
         if len(by_task) < SCHEDULE_MIN_TASKS:
             continue
         (sched, count), = Counter(by_task.values()).most_common(1)
-        share = count / len(by_task)
+        share, p = count / len(by_task), _tail(len(by_task), count, overall[sched] / total)
         if share > worst:
-            worst, worst_seed = share, seed
-        if share > SCHEDULE_MAX_SHARE:
+            worst, worst_seed, worst_p = share, seed, p
+        if p < SCHEDULE_CHANCE:
             problems.append(f"seed {seed}: {count} of {len(by_task)} tasks first err at round {sched[0]} with "
-                            f"{sched[1]}")
+                            f"{sched[1]} (chance {100 * p:.3f} %)")
     judged = any(len(s) >= SIZED_MIN for s in t.sizes.values()) or worst_seed is not None
-    sched = (f"; most tasks sharing a first mistake at one seed: {100 * worst:.0f} % (seed {worst_seed})"
-             if worst_seed is not None else f"; no seed with {SCHEDULE_MIN_TASKS} tasks that erred")
+    sched = (f"; most tasks sharing a first mistake at one seed: {100 * worst:.0f} % (seed {worst_seed}, by chance "
+             f"{100 * worst_p:.2f} %)" if worst_seed is not None
+             else f"; no seed with {SCHEDULE_MIN_TASKS} tasks that erred")
     verdict = (WARN if problems else PASS) if judged else INFO
     return CheckRow("mistake_variety", title, verdict, f"{len(problems)} problems", threshold, float(len(problems)),
                     0.0, "; ".join(parts) + sched, {"sizes": {k: len(set(v)) for k, v in t.sizes.items()},

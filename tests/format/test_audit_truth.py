@@ -99,16 +99,19 @@ def test_hint_voice_fails_scripted_hints_that_speak_to_someone_and_reports_a_per
     assert rows["hint_voice"].verdict == INFO and rows["hint_voice"].counts["count"] == 1
 
 
-def _mistakes(sizes, seed_tasks=None):
-    """Episodes whose round 0 is an off_xy mistake of the given sizes (mm), each restating the cube that far off."""
+def _mistakes(sizes, seed_tasks=None, round_index=0, seed=7300):
+    """Episodes whose round ``round_index`` is an off_xy mistake of the given sizes (mm), each restating the cube that
+    far off; with ``seed_tasks``, one task each, all at ``seed``; else each at a seed of its own."""
     out = []
     for k, mm in enumerate(sizes):
         text = (f"The green cube is centred at [{0.05 + mm / 1000:.3f}, 0.100, 0.020] with size (l, w, h) [0.040, "
                 "0.040, 0.040]; its longitudinal axis is [1.000, 0.000, 0.000] and its normal axis is [0.000, 0.000, "
                 "1.000].")
         ep = make_test_episode(2, with_hints=False, task=(seed_tasks or [f"task{k}"] * len(sizes))[k])
-        rounds = (replace(ep.rounds[0], scene=_scene(), assistant_text=text, teacher_mistake="off_xy"), ep.rounds[1])
-        out.append(replace(ep, rounds=rounds, meta=replace(ep.meta, seed=7300 if seed_tasks else k)))
+        rounds = list(ep.rounds)
+        rounds[round_index] = replace(rounds[round_index], scene=_scene(), assistant_text=text,
+                                      teacher_mistake="off_xy")
+        out.append(replace(ep, rounds=tuple(rounds), meta=replace(ep.meta, seed=seed if seed_tasks else 100 + k)))
     return out
 
 
@@ -117,9 +120,16 @@ def test_mistake_variety_catches_one_stereotyped_size_and_a_schedule_set_by_the_
     assert same.verdict == WARN and "1 distinct sizes of 6" in same.detail
     varied = _rows(*_mistakes([21, 35, 48, 27, 59, 33]))["mistake_variety"]
     assert varied.verdict == PASS, varied
-    # Four tasks at one seed, all erring first at round 0 with off_xy: the seed sets the schedule.
-    shared = _rows(*_mistakes([21, 35, 48, 27], seed_tasks=["a", "b", "c", "d"]))["mistake_variety"]
-    assert shared.verdict == WARN and any("seed 7300: 4 of 4 tasks" in p for p in shared.examples)
+    # Elsewhere in the dataset mistakes come at round 1; at seed 7300 eight tasks all first err at round 0 with
+    # off_xy: far more than that schedule's rate (8 of 28) makes likely by chance. The seed sets the schedule.
+    elsewhere = _mistakes(list(range(20, 40)), round_index=1)
+    tasks = [f"t{k}" for k in range(8)]
+    shared = _rows(*elsewhere, *_mistakes(list(range(40, 48)), seed_tasks=tasks))["mistake_variety"]
+    assert shared.verdict == WARN and any("seed 7300: 8 of 8 tasks" in p for p in shared.examples), shared
+    # Four of eight sharing it (the others at round 1, as everywhere else) is what chance gives: not flagged.
+    half = _mistakes(list(range(40, 44)), seed_tasks=tasks[:4]) + _mistakes(
+        list(range(44, 48)), seed_tasks=tasks[4:], round_index=1)
+    assert _rows(*elsewhere, *half)["mistake_variety"].verdict == PASS
     assert _rows(_episode({}))["mistake_variety"].verdict == NA
 
 
