@@ -222,8 +222,9 @@ def _tail(n: int, k: int, p: float) -> float:
 
 
 def _variety_row(t: TruthTally) -> CheckRow:
-    title, threshold = "mistakes vary in size and schedule", (f"distinct sizes ≥ {100 * DISTINCT_MIN_SHARE:g} %, "
-                                                               f"shared schedule by chance ≥ {100 * SCHEDULE_CHANCE:g} %")
+    title = "mistakes vary in size and schedule"
+    threshold = (f"distinct sizes ≥ {100 * DISTINCT_MIN_SHARE:g} %, shared schedule by chance ≥ "
+                 f"{100 * SCHEDULE_CHANCE:g} %")
     if not t.first_mistake:
         return na("mistake_variety", title, threshold, "no teacher mistakes recorded")
     problems, parts = [], []
