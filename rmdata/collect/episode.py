@@ -212,7 +212,9 @@ def run_episode(sim: Simulator, teacher: Teacher, annotator: Annotator, *, seed:
         if parse_error and end_on_parse_error:
             failure = f"round {r + 1}: the ACTION did not parse ({parse_error})"
             break
-        hint, self_talk = _two_forms(next_hint, rewriter, rewrites)
+        # A rewrite waits on a server, as the teacher does: a parallel worker gives its CPU slot up meanwhile.
+        with cpu_slot.released() if cpu_slot and rewriter else contextlib.nullcontext():
+            hint, self_talk = _two_forms(next_hint, rewriter, rewrites)
         feedback, state = _feedback(parse_error, outcome), state_after
         r += 1
     timings = {k: sum(rd.timings.get(k, 0.0) for rd in rounds) for k in TIMING_KEYS}
