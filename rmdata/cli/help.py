@@ -58,7 +58,8 @@ warns, 1 when one does, 2 when the path is not a dataset folder. Files that do n
   statement_vs_table    restated part rows and gripper line, derived heights (top, bottom, hangs below,
                         surface), orientation lines vs the target (5 deg), shape words (a ball is round),
                         drawer contradictions and the retry sentence's reason, against the table (1 mm) (0)
-  repeat_after_failure  rounds that did not reach their goal followed by the same ACTION (1 mm, same gripper) (0)
+  repeat_after_failure  rounds that did not reach their goal followed by the same ACTION (1 mm, same gripper, axes
+                        within 2 deg) (0)
   templates             reasoning sentences with numbers as # and vectors as [#]: distinct templates, and how
                         many cover half the sentences; warns when the top 10 cover more than 50 % (judged from
                         200 sentences on)

@@ -38,7 +38,8 @@ listed and skipped. The thresholds are ``AuditConfig`` fields. The checks, by ke
 - ``hint_truth``, ``hint_voice``, ``mistake_variety``: whether hints' claims hold in the tables, whether folded hint
   lines speak in the model's own voice (judged for self-talk and scripted hints; a person's typed ones reported),
   and whether mistakes vary in size and schedule: see ``audit_truth``.
-- ``repeat_after_failure``: unreached rounds followed by the same ACTION (1 mm, same gripper). Threshold 0.
+- ``repeat_after_failure``: unreached rounds followed by the same ACTION (1 mm, same gripper, axes within 2°).
+  Threshold 0.
 - ``templates``: the reasoning of every folded assistant turn cut into sentences, numbers as ``#`` and vectors as
   ``[#]``: distinct templates per sentence, and how many templates make up half of all sentences. WARN when the
   10 commonest cover more than 50 % (judged from 200 sentences on; below, INFO).
@@ -372,8 +373,12 @@ class _Tally(Flags):
         if prev.action is not None and prev.outcome is not None and prev.outcome.status != "reached":
             self.n["failures"] += 1
             a, b = prev.action, cur.action
+            # The same pose: position, gripper and both axes (the same place with the fingers turned is another
+            # move, e.g. a turn asked again after the hint that named the wrong axis).
             if b is not None and int(a.gripper) == int(b.gripper) and \
-                    float(np.abs(a.position - b.position).max()) <= cfg.repeat_position_m + 1e-9:
+                    float(np.abs(a.position - b.position).max()) <= cfg.repeat_position_m + 1e-9 and \
+                    all(direction_angle_deg(getattr(a, k), getattr(b, k)) <= cfg.target_axis_tol_deg
+                        for k in ("longitudinal", "binormal")):
                 self.flag("repeat", f"{where}: {prev.outcome.status}, then the same ACTION")
         if prev.teacher_mistake is not None:
             self._mistake(prev.teacher_mistake, cur.hint, where)

@@ -406,3 +406,12 @@ def test_a_fist_closed_high_above_an_elongated_part_is_no_grasp_of_it(tmp_path):
     assert grasp.verdict == NA and "no grasp of an elongated part (1 grasps)" in grasp.detail
     low = with_round(ep, 2, action=replace(fist, position=high - [0.0, 0.0, 0.2]))  # at the handle: judged
     assert audit(dataset(tmp_path, low, name="low")).check("grasp_axis").counts["flagged"] == 1
+
+
+def test_the_same_place_with_the_fingers_turned_is_no_repeat(tmp_path):
+    ep = _repeat_after_unreachable(clean_episode())
+    a = ep.rounds[2].action
+    turned = with_round(ep, 2, action=replace(a, binormal=np.array(ALONG_HANDLE)))  # 90 degrees from the last one
+    report = audit(dataset(tmp_path, ep, name="same"))
+    assert report.check("repeat_after_failure").counts["flagged"] == 1
+    assert audit(dataset(tmp_path, turned, name="turned")).check("repeat_after_failure").counts["flagged"] == 0
