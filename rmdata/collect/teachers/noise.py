@@ -68,7 +68,9 @@ def applicable(kind: str, scene: SceneInfo, part: Part, plan_kind: str = "place"
         i = _height_axis(part)
         return i is not None and SHORT_SHARE * float(part.size[i]) >= LOW_M[0]
     if kind == "wrong_axis":
-        return _elongated(part)
+        # A part standing upright (a can) is closed across by any horizontal lateral axis: taking another of its
+        # axes for the long one changes nothing a hint could name.
+        return _elongated(part) and abs(float(part.longitudinal[2])) < UPRIGHT_Z
     if kind == "early_close":
         grasp_z, _ = grasp_height(part)
         over = float(np.linalg.norm(g.position[:2] - part.center[:2])) <= ALIGN_XY

@@ -94,6 +94,8 @@ def test_a_kind_that_cannot_apply_is_not_offered():
     plan = plan_from_instruction(STACK)
     cube = CUBES[0]
     assert not noise.applicable("wrong_axis", scene(CUBES), cube)
+    can = Part("can body", [0.0, 0.0, 0.06], [0.12, 0.066, 0.066], [0, 0, 1], [1, 0, 0], [0, 1, 0])  # standing
+    assert not noise.applicable("wrong_axis", scene([can]), can)  # any horizontal axis closes across it
     assert not noise.applicable("early_close", scene(CUBES, gripper=(0.3, 0.3, 0.3)), cube)
     kinds = {noise.choose(random.Random(i), plan, scene(CUBES)) for i in range(40)}
     assert kinds == {"off_xy", "too_low"}
